@@ -34,9 +34,16 @@
 
 pub mod dataset;
 pub mod error;
+pub mod model;
 pub mod normalise;
 pub mod rng;
+pub mod window;
 
 pub use dataset::{Dataset, DatasetParts, Dims, Quantity, SampleMeta, Units};
 pub use error::{DataError, Result};
+pub use model::{
+    ActionShape, ActionTensor, ForecastBatch, ForecastInput, ForwardModel, FrameBlock, HoldLast,
+    ModelError, StateShape, StateTensor,
+};
 pub use normalise::{MinMax, Normalisation, QuantityRange};
+pub use window::{ForecastWindow, FrameRange, WindowSpec};
