@@ -161,7 +161,10 @@ pub struct DatasetParts {
 /// `frames`, `nodes`, `state_dims` ≥ 1; all state and action values finite; edges have a zero
 /// diagonal and never touch an absent node; the attached normalisation (if any) matches the
 /// quantities and actions.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+///
+/// Serde (de)serialisation goes through the same checks: deserialising an invalid data set
+/// fails.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
     dims: Dims,
     quantities: Vec<Quantity>,

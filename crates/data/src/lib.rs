@@ -35,8 +35,10 @@
 pub mod dataset;
 pub mod error;
 pub mod model;
+pub mod native;
 pub mod normalise;
 pub mod rng;
+pub mod transform;
 pub mod window;
 
 pub use dataset::{Dataset, DatasetParts, Dims, Quantity, SampleMeta, Units};
@@ -46,4 +48,5 @@ pub use model::{
     ModelError, StateShape, StateTensor,
 };
 pub use normalise::{MinMax, Normalisation, QuantityRange};
+pub use transform::{finger_nodes, node_permutation, sequential_batches, shuffled_batches};
 pub use window::{ForecastWindow, FrameRange, WindowSpec};

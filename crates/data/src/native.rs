@@ -1,0 +1,554 @@
+//! The native `.smg` data set file: a fixed header followed by a bincode payload.
+//!
+//! ```text
+//! offset  size  field
+//!      0     8  magic  b"SMGDATA\0"
+//!      8     4  format version (u32 LE) = 1
+//!     12     8  samples      (u64 LE)
+//!     20     8  frames       (u64 LE)
+//!     28     8  nodes        (u64 LE)
+//!     36     8  state_dims   (u64 LE)
+//!     44     8  action_dims  (u64 LE)
+//!     52     8  flags        (u64 LE; bit 0: has edges, bit 1: normalised units)
+//!     60     8  payload length in bytes (u64 LE)
+//!     68     8  FNV-1a 64 checksum of the payload (u64 LE)
+//!     76     …  payload: bincode 2 (standard config, serde) of the data set
+//! ```
+//!
+//! Files are written to a temporary file in the same directory, flushed to disk and renamed
+//! into place, so readers never see a partial file. Loading checks magic, version, length,
+//! checksum, the header against the payload, and re-validates the data set; each failure is a
+//! distinct [`DataError`] naming the file.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{Dataset, DatasetParts, Dims, Quantity, SampleMeta, Units};
+use crate::error::{DataError, Result};
+use crate::normalise::Normalisation;
+
+/// The magic bytes of a `.smg` data set file.
+pub const MAGIC: [u8; 8] = *b"SMGDATA\0";
+/// The format version this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+/// Size of the fixed header in bytes.
+pub const HEADER_LEN: usize = 76;
+
+/// FNV-1a 64-bit hash (the payload checksum).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+#[derive(Serialize)]
+struct WireRef<'a> {
+    dims: Dims,
+    quantities: &'a [Quantity],
+    state: &'a [f32],
+    actions: &'a [f32],
+    edges: Option<&'a [u8]>,
+    mask: &'a [bool],
+    meta: &'a [SampleMeta],
+    normalisation: Option<&'a Normalisation>,
+    units: Units,
+}
+
+#[derive(Deserialize)]
+struct WireOwned {
+    dims: Dims,
+    quantities: Vec<Quantity>,
+    state: Vec<f32>,
+    actions: Vec<f32>,
+    edges: Option<Vec<u8>>,
+    mask: Vec<bool>,
+    meta: Vec<SampleMeta>,
+    normalisation: Option<Normalisation>,
+    units: Units,
+}
+
+impl Serialize for Dataset {
+    fn serialize<S: serde::Serializer>(
+        &self,
+        serializer: S,
+    ) -> std::result::Result<S::Ok, S::Error> {
+        WireRef {
+            dims: self.dims(),
+            quantities: self.quantities(),
+            state: self.state(),
+            actions: self.actions(),
+            edges: self.edges(),
+            mask: self.mask(),
+            meta: self.meta(),
+            normalisation: self.normalisation(),
+            units: self.units(),
+        }
+        .serialize(serializer)
+    }
+}
+
+/// Deserialisation validates: an invalid data set is a deserialisation error.
+impl<'de> Deserialize<'de> for Dataset {
+    fn deserialize<D: serde::Deserializer<'de>>(
+        deserializer: D,
+    ) -> std::result::Result<Self, D::Error> {
+        let w = WireOwned::deserialize(deserializer)?;
+        Dataset::from_parts(DatasetParts {
+            dims: w.dims,
+            quantities: w.quantities,
+            state: w.state,
+            actions: w.actions,
+            edges: w.edges,
+            mask: Some(w.mask),
+            meta: w.meta,
+            normalisation: w.normalisation,
+            units: w.units,
+        })
+        .map_err(serde::de::Error::custom)
+    }
+}
+
+fn header_fields(d: &Dims, flags: u64) -> [u64; 6] {
+    [
+        d.samples as u64,
+        d.frames as u64,
+        d.nodes as u64,
+        d.state_dims as u64,
+        d.action_dims as u64,
+        flags,
+    ]
+}
+
+fn flags_of(ds: &Dataset) -> u64 {
+    u64::from(ds.edges().is_some()) | (u64::from(ds.units() == Units::Normalised) << 1)
+}
+
+const FIELD_NAMES: [&str; 6] = [
+    "samples",
+    "frames",
+    "nodes",
+    "state_dims",
+    "action_dims",
+    "flags",
+];
+
+impl Dataset {
+    /// The file contents (header + payload) of this data set.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let payload =
+            bincode::serde::encode_to_vec(self, bincode::config::standard()).map_err(|e| {
+                DataError::Codec {
+                    path: PathBuf::from("<memory>"),
+                    action: "encode",
+                    message: e.to_string(),
+                }
+            })?;
+        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+        out.extend_from_slice(&MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        for v in header_fields(&self.dims(), flags_of(self)) {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        out.extend_from_slice(&fnv1a64(&payload).to_le_bytes());
+        out.extend_from_slice(&payload);
+        Ok(out)
+    }
+
+    /// Parses file contents; `path` is only used in error messages.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Dataset> {
+        let p = || path.to_path_buf();
+        if bytes.len() < HEADER_LEN {
+            // Report a foreign file as such, even if it is short.
+            if bytes.len() >= MAGIC.len() && bytes[..MAGIC.len()] != MAGIC {
+                return Err(DataError::BadMagic {
+                    path: p(),
+                    found: bytes[..MAGIC.len()].to_vec(),
+                    expected: MAGIC.to_vec(),
+                });
+            }
+            return Err(DataError::Truncated {
+                path: p(),
+                what: "header",
+                expected: HEADER_LEN as u64,
+                found: bytes.len() as u64,
+            });
+        }
+        if bytes[..8] != MAGIC {
+            return Err(DataError::BadMagic {
+                path: p(),
+                found: bytes[..8].to_vec(),
+                expected: MAGIC.to_vec(),
+            });
+        }
+        let u64_at = |off: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&bytes[off..off + 8]);
+            u64::from_le_bytes(b)
+        };
+        let mut vb = [0u8; 4];
+        vb.copy_from_slice(&bytes[8..12]);
+        let version = u32::from_le_bytes(vb);
+        if version != FORMAT_VERSION {
+            return Err(DataError::UnsupportedVersion {
+                path: p(),
+                found: version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        let header: Vec<u64> = (0..6).map(|k| u64_at(12 + 8 * k)).collect();
+        let payload_len = u64_at(60);
+        let checksum = u64_at(68);
+        let available = (bytes.len() - HEADER_LEN) as u64;
+        if available < payload_len {
+            return Err(DataError::Truncated {
+                path: p(),
+                what: "payload",
+                expected: payload_len,
+                found: available,
+            });
+        }
+        if available > payload_len {
+            return Err(DataError::TrailingBytes {
+                path: p(),
+                found: available - payload_len,
+            });
+        }
+        let payload = &bytes[HEADER_LEN..];
+        let found = fnv1a64(payload);
+        if found != checksum {
+            return Err(DataError::ChecksumMismatch {
+                path: p(),
+                expected: checksum,
+                found,
+            });
+        }
+        let (wire, used): (WireOwned, usize) =
+            bincode::serde::decode_from_slice(payload, bincode::config::standard()).map_err(
+                |e| DataError::Codec {
+                    path: p(),
+                    action: "decode",
+                    message: e.to_string(),
+                },
+            )?;
+        if used != payload.len() {
+            return Err(DataError::TrailingBytes {
+                path: p(),
+                found: (payload.len() - used) as u64,
+            });
+        }
+        let ds = Dataset::from_parts(DatasetParts {
+            dims: wire.dims,
+            quantities: wire.quantities,
+            state: wire.state,
+            actions: wire.actions,
+            edges: wire.edges,
+            mask: Some(wire.mask),
+            meta: wire.meta,
+            normalisation: wire.normalisation,
+            units: wire.units,
+        })
+        .map_err(|e| DataError::InvalidFile {
+            path: p(),
+            source: Box::new(e),
+        })?;
+        let actual = header_fields(&ds.dims(), flags_of(&ds));
+        for k in 0..6 {
+            if actual[k] != header[k] {
+                return Err(DataError::HeaderMismatch {
+                    path: p(),
+                    field: FIELD_NAMES[k],
+                    header: header[k],
+                    payload: actual[k],
+                });
+            }
+        }
+        Ok(ds)
+    }
+
+    /// Writes the data set to `path` atomically (temporary file + rename).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_bytes()?;
+        write_atomic(path, |f| f.write_all(&bytes))
+    }
+
+    /// Reads and validates a data set written by [`Dataset::save`].
+    pub fn load(path: &Path) -> Result<Dataset> {
+        let bytes = fs::read(path).map_err(|source| DataError::Io {
+            action: "reading",
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Dataset::from_bytes(&bytes, path)
+    }
+}
+
+/// Writes a file atomically: `write` fills a temporary file next to `path`, which is then
+/// flushed to disk and renamed onto `path`. On failure the temporary file is removed and `path`
+/// is untouched.
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut std::io::BufWriter<fs::File>) -> std::io::Result<()>,
+) -> Result<()> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| DataError::InvalidArgument {
+            field: "path",
+            expected: "a file path".into(),
+            found: path.display().to_string(),
+        })?
+        .to_string_lossy()
+        .into_owned();
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    let io_err = |action: &'static str, p: &Path| {
+        let p = p.to_path_buf();
+        move |source| DataError::Io {
+            action,
+            path: p,
+            source,
+        }
+    };
+    let result = (|| {
+        let file = fs::File::create(&tmp).map_err(io_err("creating", &tmp))?;
+        let mut w = std::io::BufWriter::new(file);
+        write(&mut w).map_err(io_err("writing", &tmp))?;
+        let file = w
+            .into_inner()
+            .map_err(|e| io_err("writing", &tmp)(e.into_error()))?;
+        file.sync_all().map_err(io_err("syncing", &tmp))?;
+        fs::rename(&tmp, path).map_err(io_err("renaming temporary file onto", path))
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Quantity;
+    use std::collections::BTreeMap;
+
+    fn sample_set() -> Dataset {
+        let dims = Dims {
+            samples: 3,
+            frames: 5,
+            nodes: 3,
+            state_dims: 2,
+            action_dims: 2,
+        };
+        let mut meta = vec![SampleMeta::default(); 3];
+        meta[1] = SampleMeta {
+            configuration: "4f-c07".into(),
+            material: "silicone".into(),
+            motion: "sine".into(),
+            seed: Some(42),
+            extra: BTreeMap::from([("note".to_string(), "ü ✓".to_string())]),
+        };
+        let mut ds = Dataset::from_parts(DatasetParts {
+            dims,
+            quantities: vec![
+                Quantity::new("position", 1, "mm"),
+                Quantity::new("velocity", 1, "mm/s"),
+            ],
+            state: (0..dims.state_len())
+                .map(|i| (i as f32).sin() * 7.5)
+                .collect(),
+            actions: (0..dims.actions_len()).map(|i| i as f32 / 3.0).collect(),
+            edges: Some(
+                (0..dims.edges_len())
+                    .map(|i| {
+                        let (r, c) = ((i % 9) / 3, i % 3);
+                        u8::from(r != c && (r + c) % 2 == 1)
+                    })
+                    .collect(),
+            ),
+            mask: Some(vec![true; 9]),
+            meta,
+            ..DatasetParts::default()
+        })
+        .unwrap();
+        ds.fit_normalisation().unwrap();
+        ds
+    }
+
+    #[test]
+    fn round_trip_through_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("set.smg");
+        let ds = sample_set();
+        ds.save(&path).unwrap();
+        let back = Dataset::load(&path).unwrap();
+        assert_eq!(back, ds);
+        // Normalised sets round-trip too.
+        let norm = ds.to_normalised().unwrap();
+        norm.save(&path).unwrap();
+        assert_eq!(Dataset::load(&path).unwrap(), norm);
+        // No temporary file is left behind.
+        let names: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(names.len(), 1);
+    }
+
+    #[test]
+    fn truncated_files_are_rejected_at_every_length() {
+        let bytes = sample_set().to_bytes().unwrap();
+        let path = Path::new("cut.smg");
+        for len in [
+            0,
+            5,
+            8,
+            40,
+            HEADER_LEN - 1,
+            HEADER_LEN,
+            HEADER_LEN + 10,
+            bytes.len() - 1,
+        ] {
+            match Dataset::from_bytes(&bytes[..len], path) {
+                Err(DataError::Truncated { what, .. }) => {
+                    assert_eq!(
+                        what,
+                        if len < HEADER_LEN {
+                            "header"
+                        } else {
+                            "payload"
+                        }
+                    )
+                }
+                other => panic!("length {len}: {other:?}"),
+            }
+        }
+        let mut long = bytes.clone();
+        long.push(0);
+        assert!(matches!(
+            Dataset::from_bytes(&long, path),
+            Err(DataError::TrailingBytes { found: 1, .. })
+        ));
+    }
+
+    #[test]
+    fn corrupted_files_are_rejected() {
+        let bytes = sample_set().to_bytes().unwrap();
+        let path = Path::new("bad.smg");
+        // Flip one payload byte anywhere: the checksum catches it.
+        for pos in [
+            HEADER_LEN,
+            HEADER_LEN + 17,
+            bytes.len() / 2,
+            bytes.len() - 1,
+        ] {
+            let mut b = bytes.clone();
+            b[pos] ^= 0x40;
+            assert!(
+                matches!(
+                    Dataset::from_bytes(&b, path),
+                    Err(DataError::ChecksumMismatch { .. })
+                ),
+                "byte {pos}"
+            );
+        }
+        let mut b = bytes.clone();
+        b[0] = b'X';
+        let err = Dataset::from_bytes(&b, path).unwrap_err();
+        assert!(matches!(err, DataError::BadMagic { .. }));
+        assert!(err.to_string().contains("bad.smg"));
+        let mut b = bytes.clone();
+        b[8..12].copy_from_slice(&7u32.to_le_bytes());
+        let err = Dataset::from_bytes(&b, path).unwrap_err();
+        assert!(matches!(
+            err,
+            DataError::UnsupportedVersion {
+                found: 7,
+                supported: 1,
+                ..
+            }
+        ));
+        assert!(err.to_string().contains("version 7"));
+        // Header that lies about the shape.
+        let mut b = bytes.clone();
+        b[28..36].copy_from_slice(&4u64.to_le_bytes());
+        assert!(matches!(
+            Dataset::from_bytes(&b, path),
+            Err(DataError::HeaderMismatch {
+                field: "nodes",
+                header: 4,
+                payload: 3,
+                ..
+            })
+        ));
+        // A consistent file whose payload is garbage: decode error, not a panic.
+        let mut b = bytes[..HEADER_LEN].to_vec();
+        let junk = vec![0xffu8; 64];
+        b[60..68].copy_from_slice(&(junk.len() as u64).to_le_bytes());
+        b[68..76].copy_from_slice(&fnv1a64(&junk).to_le_bytes());
+        b.extend_from_slice(&junk);
+        assert!(matches!(
+            Dataset::from_bytes(&b, path),
+            Err(DataError::Codec {
+                action: "decode",
+                ..
+            })
+        ));
+        // A file that is not a data set at all.
+        assert!(matches!(
+            Dataset::from_bytes(b"\x93NUMPY\x01\x00 just some other file", path),
+            Err(DataError::BadMagic { .. })
+        ));
+    }
+
+    #[test]
+    fn invalid_payloads_are_rejected_on_load() {
+        // Encode a payload that decodes but breaks an invariant (self-loop).
+        let ds = sample_set();
+        let mut edges = ds.edges().unwrap().to_vec();
+        edges[0] = 1;
+        let wire = WireRef {
+            dims: ds.dims(),
+            quantities: ds.quantities(),
+            state: ds.state(),
+            actions: ds.actions(),
+            edges: Some(&edges),
+            mask: ds.mask(),
+            meta: ds.meta(),
+            normalisation: ds.normalisation(),
+            units: ds.units(),
+        };
+        let payload = bincode::serde::encode_to_vec(&wire, bincode::config::standard()).unwrap();
+        let mut bytes = ds.to_bytes().unwrap()[..HEADER_LEN].to_vec();
+        bytes[60..68].copy_from_slice(&(payload.len() as u64).to_le_bytes());
+        bytes[68..76].copy_from_slice(&fnv1a64(&payload).to_le_bytes());
+        bytes.extend_from_slice(&payload);
+        match Dataset::from_bytes(&bytes, Path::new("loop.smg")) {
+            Err(DataError::InvalidFile { source, .. }) => {
+                assert!(matches!(
+                    *source,
+                    DataError::EdgeDiagonal {
+                        sample: 0,
+                        node: 0,
+                        ..
+                    }
+                ))
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn missing_file_names_the_path() {
+        let err = Dataset::load(Path::new("/nonexistent/dir/x.smg")).unwrap_err();
+        assert!(matches!(
+            err,
+            DataError::Io {
+                action: "reading",
+                ..
+            }
+        ));
+        assert!(err.to_string().contains("/nonexistent/dir/x.smg"));
+    }
+}
