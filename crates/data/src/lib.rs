@@ -37,6 +37,7 @@ pub mod error;
 pub mod model;
 pub mod native;
 pub mod normalise;
+pub mod npy;
 pub mod rng;
 pub mod transform;
 pub mod window;
@@ -48,5 +49,8 @@ pub use model::{
     ModelError, StateShape, StateTensor,
 };
 pub use normalise::{MinMax, Normalisation, QuantityRange};
+pub use npy::{
+    NpyExport, NpyFloat, NpyImport, NpyPaths, VelExport, VelMeaning, export_npy, import_npy,
+};
 pub use transform::{finger_nodes, node_permutation, sequential_batches, shuffled_batches};
 pub use window::{ForecastWindow, FrameRange, WindowSpec};
