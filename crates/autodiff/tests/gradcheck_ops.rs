@@ -1,0 +1,299 @@
+//! Finite-difference checks of every operation, at several shapes including 1×1, 1×n, n×1 and
+//! non-square, and the broadcast cases.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use faer::Mat;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use smg_autodiff::{GradcheckOptions, Tape, Var, gradcheck, random_mat};
+
+const SHAPES: [(usize, usize); 6] = [(1, 1), (1, 5), (4, 1), (3, 7), (6, 2), (5, 5)];
+
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// Checks `f` on inputs of the given shapes with entries in `[lo, hi)`.
+fn check(
+    name: &str,
+    shapes: &[(usize, usize)],
+    lo: f64,
+    hi: f64,
+    f: impl Fn(&mut Tape<f64>, &[Var]) -> Var,
+) {
+    let mut r = rng(name.len() as u64 * 7919 + shapes.len() as u64);
+    let inputs: Vec<Mat<f64>> = shapes
+        .iter()
+        .map(|&(a, b)| random_mat(a, b, lo, hi, &mut r))
+        .collect();
+    match gradcheck(&inputs, GradcheckOptions::default(), &f) {
+        Ok(rep) => assert!(rep.checked > 0, "{name}: nothing checked"),
+        Err(e) => panic!("{name} with shapes {shapes:?}: {e}"),
+    }
+}
+
+fn unary_all(name: &str, lo: f64, hi: f64, f: impl Fn(&mut Tape<f64>, Var) -> Var) {
+    for &s in &SHAPES {
+        check(name, &[s], lo, hi, |t, v| f(t, v[0]));
+    }
+}
+
+fn binary_all(name: &str, lo: f64, hi: f64, f: impl Fn(&mut Tape<f64>, Var, Var) -> Var) {
+    for &s in &SHAPES {
+        check(name, &[s, s], lo, hi, |t, v| f(t, v[0], v[1]));
+    }
+}
+
+#[test]
+fn matmul_all_transpose_combinations() {
+    for &(m, k, n) in &[(1, 1, 1), (1, 4, 1), (3, 1, 5), (4, 3, 2), (2, 6, 7)] {
+        check("matmul", &[(m, k), (k, n)], -1.0, 1.0, |t, v| {
+            t.matmul(v[0], v[1])
+        });
+        check("matmul_ta", &[(k, m), (k, n)], -1.0, 1.0, |t, v| {
+            t.matmul_t(v[0], true, v[1], false)
+        });
+        check("matmul_tb", &[(m, k), (n, k)], -1.0, 1.0, |t, v| {
+            t.matmul_t(v[0], false, v[1], true)
+        });
+        check("matmul_tab", &[(k, m), (n, k)], -1.0, 1.0, |t, v| {
+            t.matmul_t(v[0], true, v[1], true)
+        });
+    }
+    // The same variable on both sides: xᵀx.
+    check("matmul_self", &[(4, 3)], -1.0, 1.0, |t, v| {
+        t.matmul_t(v[0], true, v[0], false)
+    });
+}
+
+#[test]
+fn elementwise_binary() {
+    binary_all("add", -1.0, 1.0, |t, a, b| t.add(a, b));
+    binary_all("sub", -1.0, 1.0, |t, a, b| t.sub(a, b));
+    binary_all("mul", -1.0, 1.0, |t, a, b| t.mul(a, b));
+    binary_all("div", 0.5, 2.0, |t, a, b| t.div(a, b));
+    // Same input on both sides.
+    unary_all("mul_self", -1.0, 1.0, |t, a| t.mul(a, a));
+    unary_all("div_self_shifted", 0.5, 2.0, |t, a| {
+        let b = t.shift(a, 1.0);
+        t.div(a, b)
+    });
+}
+
+#[test]
+fn elementwise_unary() {
+    unary_all("neg", -1.0, 1.0, |t, a| t.neg(a));
+    unary_all("scale", -1.0, 1.0, |t, a| t.scale(a, -2.5));
+    unary_all("shift", -1.0, 1.0, |t, a| t.shift(a, 0.75));
+    // ReLU/ELU of mixed signs: a fixed offset of ±0.6 keeps every entry at least 0.1 from the kink.
+    for &(r, c) in &SHAPES {
+        let off = Mat::from_fn(r, c, |i, j| if (i + j) % 2 == 0 { 0.6 } else { -0.6 });
+        check("relu_mixed", &[(r, c)], -0.5, 0.5, |t, v| {
+            let o = t.constant_from(&off);
+            let x = t.add(v[0], o);
+            t.relu(x)
+        });
+        check("elu_mixed", &[(r, c)], -0.5, 0.5, |t, v| {
+            let o = t.constant_from(&off);
+            let x = t.add(v[0], o);
+            t.elu(x, 1.0)
+        });
+    }
+    for &s in &SHAPES {
+        check("relu_pos", &[s], 0.1, 1.0, |t, v| t.relu(v[0]));
+        check("relu_neg", &[s], -1.0, -0.1, |t, v| t.relu(v[0]));
+        check("elu_pos", &[s], 0.1, 1.0, |t, v| t.elu(v[0], 1.0));
+        check("elu_neg", &[s], -2.0, -0.1, |t, v| t.elu(v[0], 0.7));
+    }
+    unary_all("tanh", -2.0, 2.0, |t, a| t.tanh(a));
+    unary_all("sigmoid", -4.0, 4.0, |t, a| t.sigmoid(a));
+    unary_all("exp", -2.0, 2.0, |t, a| t.exp(a));
+    unary_all("log", 0.2, 3.0, |t, a| t.log(a));
+    unary_all("square", -2.0, 2.0, |t, a| t.square(a));
+    unary_all("sqrt", 0.2, 3.0, |t, a| t.sqrt(a));
+}
+
+#[test]
+fn mask_detach_straight_through() {
+    for &(r, c) in &SHAPES {
+        let mask = Mat::from_fn(r, c, |i, j| if (i * 3 + j) % 3 == 0 { 0.0 } else { 2.0 });
+        check("mul_mask", &[(r, c)], -1.0, 1.0, |t, v| {
+            t.mul_mask(v[0], &mask)
+        });
+    }
+}
+
+/// Detach and straight-through deliberately differ from finite differences (the perturbed
+/// value moves, the gradient does not follow it), so they are checked against closed forms.
+#[test]
+fn detach_gradient_is_closed_form() {
+    let x0 = Mat::from_fn(3, 2, |i, j| 0.3 + i as f64 - 0.7 * j as f64);
+    let mut t = Tape::<f64>::new();
+    let x = t.var_from(&x0);
+    let d = t.detach(x);
+    let s = t.square(x);
+    let p = t.mul(s, d);
+    let loss = t.sum(p);
+    t.backward(loss, &mut smg_autodiff::Gradients::new());
+    let g = t.grad(x).unwrap();
+    for j in 0..2 {
+        for i in 0..3 {
+            let v = x0[(i, j)];
+            assert!(
+                (g[(i, j)] - 2.0 * v * v).abs() < 1e-12,
+                "d/dx x²·stop(x) = 2x·x"
+            );
+        }
+    }
+}
+
+#[test]
+fn detach_and_straight_through_semantics() {
+    let mut t = Tape::<f64>::new();
+    let a = t.var(Mat::from_fn(2, 2, |i, j| (i + 2 * j) as f64));
+    let b = t.var(Mat::from_fn(2, 2, |_, _| 5.0));
+    let st = t.straight_through(a, b);
+    assert_eq!(
+        t.value(st),
+        t.value(a),
+        "forward value is the first argument's"
+    );
+    let d = t.detach(a);
+    let x = t.add(st, d);
+    let loss = t.sum(x);
+    let mut g = smg_autodiff::Gradients::new();
+    t.backward(loss, &mut g);
+    assert!(
+        t.grad(a).is_none(),
+        "no gradient through straight-through's forward or detach"
+    );
+    assert_eq!(t.grad(b).unwrap()[(1, 1)], 1.0);
+}
+
+#[test]
+fn broadcasts() {
+    for &(r, c) in &SHAPES {
+        check("add_col", &[(r, c), (r, 1)], -1.0, 1.0, |t, v| {
+            t.add_col(v[0], v[1])
+        });
+        check("mul_col", &[(r, c), (r, 1)], -1.0, 1.0, |t, v| {
+            t.mul_col(v[0], v[1])
+        });
+        check("add_row", &[(r, c), (1, c)], -1.0, 1.0, |t, v| {
+            t.add_row(v[0], v[1])
+        });
+        check("mul_row", &[(r, c), (1, c)], -1.0, 1.0, |t, v| {
+            t.mul_row(v[0], v[1])
+        });
+    }
+    // Broadcast of a matrix with itself when it is 1×1.
+    check("add_col_self", &[(1, 1)], -1.0, 1.0, |t, v| {
+        t.add_col(v[0], v[0])
+    });
+    check("mul_row_self", &[(1, 1)], -1.0, 1.0, |t, v| {
+        t.mul_row(v[0], v[0])
+    });
+}
+
+#[test]
+fn softmaxes() {
+    unary_all("softmax", -3.0, 3.0, |t, a| t.softmax(a));
+    unary_all("log_softmax", -3.0, 3.0, |t, a| t.log_softmax(a));
+}
+
+#[test]
+fn reductions() {
+    unary_all("sum", -1.0, 1.0, |t, a| t.sum(a));
+    unary_all("mean", -1.0, 1.0, |t, a| t.mean(a));
+    unary_all("sum_features", -1.0, 1.0, |t, a| t.sum_features(a));
+    unary_all("mean_features", -1.0, 1.0, |t, a| t.mean_features(a));
+    unary_all("sum_items", -1.0, 1.0, |t, a| t.sum_items(a));
+    unary_all("mean_items", -1.0, 1.0, |t, a| t.mean_items(a));
+}
+
+#[test]
+fn concat_and_slice() {
+    check(
+        "concat_rows",
+        &[(2, 3), (1, 3), (4, 3)],
+        -1.0,
+        1.0,
+        |t, v| t.concat_rows(v),
+    );
+    check(
+        "concat_cols",
+        &[(3, 2), (3, 1), (3, 4)],
+        -1.0,
+        1.0,
+        |t, v| t.concat_cols(v),
+    );
+    check("concat_rows_repeat", &[(2, 3)], -1.0, 1.0, |t, v| {
+        t.concat_rows(&[v[0], v[0]])
+    });
+    check("concat_cols_1x1", &[(1, 1), (1, 1)], -1.0, 1.0, |t, v| {
+        t.concat_cols(v)
+    });
+    check("slice_rows", &[(5, 3)], -1.0, 1.0, |t, v| {
+        t.slice_rows(v[0], 1, 3)
+    });
+    check("slice_rows_1xn", &[(1, 6)], -1.0, 1.0, |t, v| {
+        t.slice_rows(v[0], 0, 1)
+    });
+    check("slice_cols", &[(3, 6)], -1.0, 1.0, |t, v| {
+        t.slice_cols(v[0], 2, 3)
+    });
+    check("slice_cols_nx1", &[(4, 1)], -1.0, 1.0, |t, v| {
+        t.slice_cols(v[0], 0, 1)
+    });
+    // Two overlapping slices of one input.
+    check("slice_overlap", &[(6, 4)], -1.0, 1.0, |t, v| {
+        let a = t.slice_rows(v[0], 0, 4);
+        let b = t.slice_rows(v[0], 2, 4);
+        t.mul(a, b)
+    });
+}
+
+#[test]
+fn gather_and_scatter() {
+    let idx = [3usize, 0, 0, 2, 3, 3, 1];
+    check("gather_cols", &[(2, 4)], -1.0, 1.0, |t, v| {
+        t.gather_cols(v[0], &idx)
+    });
+    check("gather_cols_1x1", &[(1, 1)], -1.0, 1.0, |t, v| {
+        t.gather_cols(v[0], &[0, 0, 0])
+    });
+    check("scatter_add_cols", &[(3, 7)], -1.0, 1.0, |t, v| {
+        t.scatter_add_cols(v[0], &idx, 5)
+    });
+    check("scatter_add_cols_nx1", &[(4, 1)], -1.0, 1.0, |t, v| {
+        t.scatter_add_cols(v[0], &[2], 3)
+    });
+    // A message-passing round trip: node → edge → node.
+    let src = [1usize, 2, 0, 2, 0, 1];
+    let dst = [0usize, 0, 1, 1, 2, 2];
+    check("node_edge_node", &[(2, 3)], -1.0, 1.0, |t, v| {
+        let xs = t.gather_cols(v[0], &src);
+        let xr = t.gather_cols(v[0], &dst);
+        let e = t.concat_rows(&[xs, xr]);
+        let e = t.tanh(e);
+        t.scatter_add_cols(e, &dst, 3)
+    });
+}
+
+#[test]
+fn composite_chain_reuses_values() {
+    // A small network using one input several times exercises gradient accumulation.
+    check("composite", &[(3, 4), (2, 3), (2, 1)], -1.0, 1.0, |t, v| {
+        let h = t.matmul(v[1], v[0]);
+        let h = t.add_col(h, v[2]);
+        let h = t.elu(h, 1.0);
+        let s = t.softmax(h);
+        let l = t.log_softmax(h);
+        let p = t.mul(s, l);
+        let m = t.mean_items(p);
+        let back = t.matmul_t(v[1], true, m, false);
+        let x = t.sum_items(v[0]);
+        t.mul(back, x)
+    });
+}
