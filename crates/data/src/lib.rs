@@ -39,6 +39,7 @@ pub mod native;
 pub mod normalise;
 pub mod npy;
 pub mod rng;
+pub mod springs;
 pub mod transform;
 pub mod window;
 
@@ -52,5 +53,6 @@ pub use normalise::{MinMax, Normalisation, QuantityRange};
 pub use npy::{
     NpyExport, NpyFloat, NpyImport, NpyPaths, VelExport, VelMeaning, export_npy, import_npy,
 };
+pub use springs::{SpringsConfig, SpringsSplit, generate_springs};
 pub use transform::{finger_nodes, node_permutation, sequential_batches, shuffled_batches};
 pub use window::{ForecastWindow, FrameRange, WindowSpec};
