@@ -151,15 +151,14 @@ pub enum DataError {
         reason: String,
     },
     /// An I/O error on a file.
-    #[error("{action} {path}: {source}")]
+    #[error("{action} {path}: {cause}")]
     Io {
         /// What was being done (`reading`, `writing`, `renaming`, …).
         action: &'static str,
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (part of the message, so not repeated as a source).
+        cause: std::io::Error,
     },
     /// A native file does not start with the `.smg` magic bytes.
     #[error("{path}: not an smg data set file (magic bytes {found:?}, expected {expected:?})")]
@@ -238,13 +237,12 @@ pub enum DataError {
         payload: u64,
     },
     /// A loaded file holds an invalid data set.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     InvalidFile {
         /// The file.
         path: PathBuf,
-        /// The validation error.
-        #[source]
-        source: Box<DataError>,
+        /// The validation error (part of the message, so not repeated as a source).
+        cause: Box<DataError>,
     },
     /// A `.npy` file cannot be parsed or written.
     #[error("{path}: {message}")]

@@ -256,7 +256,7 @@ impl Dataset {
         })
         .map_err(|e| DataError::InvalidFile {
             path: p(),
-            source: Box::new(e),
+            cause: Box::new(e),
         })?;
         let actual = header_fields(&ds.dims(), flags_of(&ds));
         for k in 0..6 {
@@ -280,10 +280,10 @@ impl Dataset {
 
     /// Reads and validates a data set written by [`Dataset::save`].
     pub fn load(path: &Path) -> Result<Dataset> {
-        let bytes = fs::read(path).map_err(|source| DataError::Io {
+        let bytes = fs::read(path).map_err(|cause| DataError::Io {
             action: "reading",
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Dataset::from_bytes(&bytes, path)
     }
@@ -308,10 +308,10 @@ pub fn write_atomic(
     let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
     let io_err = |action: &'static str, p: &Path| {
         let p = p.to_path_buf();
-        move |source| DataError::Io {
+        move |cause| DataError::Io {
             action,
             path: p,
-            source,
+            cause,
         }
     };
     let result = (|| {
@@ -525,9 +525,9 @@ mod tests {
         bytes[68..76].copy_from_slice(&fnv1a64(&payload).to_le_bytes());
         bytes.extend_from_slice(&payload);
         match Dataset::from_bytes(&bytes, Path::new("loop.smg")) {
-            Err(DataError::InvalidFile { source, .. }) => {
+            Err(DataError::InvalidFile { cause, .. }) => {
                 assert!(matches!(
-                    *source,
+                    *cause,
                     DataError::EdgeDiagonal {
                         sample: 0,
                         node: 0,

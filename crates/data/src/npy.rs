@@ -135,10 +135,10 @@ fn npy_err(path: &Path, message: impl Into<String>) -> DataError {
 }
 
 fn read_array(path: &Path, allow_int: bool) -> Result<Array> {
-    let bytes = fs::read(path).map_err(|source| DataError::Io {
+    let bytes = fs::read(path).map_err(|cause| DataError::Io {
         action: "reading",
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     let file = npyz::NpyFile::new(&bytes[..])
         .map_err(|e| npy_err(path, format!("not a valid .npy file: {e}")))?;
@@ -399,7 +399,7 @@ pub fn import_npy(dir: &Path, split: &str, suffix: &str, opts: &NpyImport) -> Re
     })
     .map_err(|e| DataError::InvalidFile {
         path: paths.loc.clone(),
-        source: Box::new(e),
+        cause: Box::new(e),
     })
 }
 
@@ -480,10 +480,10 @@ pub fn export_npy(
         }
         out
     };
-    fs::create_dir_all(dir).map_err(|source| DataError::Io {
+    fs::create_dir_all(dir).map_err(|cause| DataError::Io {
         action: "creating directory",
         path: dir.to_path_buf(),
-        source,
+        cause,
     })?;
     let mut written = Vec::new();
     let dims4 = |k: usize| [s_n as u64, t_n as u64, k as u64, n_n as u64];
@@ -776,8 +776,8 @@ mod tests {
             ..NpyImport::default()
         };
         match import_npy(dir.path(), "train", "", &opts) {
-            Err(DataError::InvalidFile { source, .. }) => assert!(matches!(
-                *source,
+            Err(DataError::InvalidFile { cause, .. }) => assert!(matches!(
+                *cause,
                 DataError::EdgeTouchesAbsentNode { sample: 1, .. }
             )),
             other => panic!("{other:?}"),

@@ -1,0 +1,46 @@
+//! `smg` — the command-line tool of the Sensorimotor Graph project.
+//!
+//! One module per subcommand group (`data.rs` for `smg data …`). To add a group: write
+//! `src/<group>.rs` with a clap `Subcommand` (or `Args`) type and a `run` function, declare the
+//! module below, add a variant to [`Command`] and one arm to the `match` in `main`.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
+mod data;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Sensorimotor Graph: data sets, simulation, training and evaluation of action-conditioned
+/// relational forward models of soft robotic hands.
+#[derive(Debug, Parser)]
+#[command(name = "smg", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The subcommand groups.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Data sets: import/export NumPy files, inspect, generate the NRI springs benchmark.
+    #[command(subcommand)]
+    Data(data::DataCommand),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Data(cmd) => data::run(cmd),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,173 @@
+//! End-to-end tests of `smg data …` through the real binary.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use smg_data::Dataset;
+
+fn smg(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_smg"))
+        .args(args)
+        .output()
+        .expect("run smg")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = smg(args);
+    assert!(
+        out.status.success(),
+        "smg {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn springs_import_inspect_export_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&[
+        "data",
+        "springs",
+        "--train",
+        "6",
+        "--valid",
+        "3",
+        "--test",
+        "2",
+        "--length",
+        "1000",
+        "--length-test",
+        "1500",
+        "--seed",
+        "5",
+        "--format",
+        "both",
+        "--quiet",
+        "--out",
+        s(d),
+    ]);
+    for f in [
+        "loc_train_springs5.npy",
+        "vel_valid_springs5.npy",
+        "edges_test_springs5.npy",
+    ] {
+        assert!(d.join(f).exists(), "{f} missing");
+    }
+    let native = Dataset::load(&d.join("train_springs5.smg")).unwrap();
+    assert_eq!(native.dims().frames, 9);
+    assert!(native.normalisation().is_some());
+    let test = Dataset::load(&d.join("test_springs5.smg")).unwrap();
+    assert_eq!(test.dims().frames, 14);
+    assert_eq!(test.normalisation(), native.normalisation());
+
+    // Import the .npy files: same values as the native file.
+    let imported = d.join("imported.smg");
+    ok(&[
+        "data",
+        "import-npy",
+        "--dir",
+        s(d),
+        "--split",
+        "train",
+        "--suffix",
+        "_springs5",
+        "--vel",
+        "velocities",
+        "--fit-normalisation",
+        "--out",
+        s(&imported),
+    ]);
+    let back = Dataset::load(&imported).unwrap();
+    assert_eq!(back.state(), native.state());
+    assert_eq!(back.edges(), native.edges());
+    assert_eq!(back.normalisation(), native.normalisation());
+
+    let report = ok(&["data", "inspect", s(&imported)]);
+    assert!(
+        report.contains("6 samples × 9 frames × 5 nodes"),
+        "{report}"
+    );
+    assert!(report.contains("symmetric: yes"), "{report}");
+    assert!(report.contains("velocity"), "{report}");
+
+    // Export again (float32) and re-import: identical state.
+    let out = d.join("again");
+    ok(&[
+        "data",
+        "export-npy",
+        s(&imported),
+        "--dir",
+        s(&out),
+        "--split",
+        "train",
+        "--dtype",
+        "f32",
+    ]);
+    let again = d.join("again.smg");
+    ok(&[
+        "data",
+        "import-npy",
+        "--dir",
+        s(&out),
+        "--split",
+        "train",
+        "--vel",
+        "velocities",
+        "--normalisation-from",
+        s(&imported),
+        "--out",
+        s(&again),
+    ]);
+    assert_eq!(Dataset::load(&again).unwrap(), back);
+}
+
+#[test]
+fn errors_are_clear_and_do_not_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Missing files.
+    let out = smg(&[
+        "data",
+        "import-npy",
+        "--dir",
+        s(d),
+        "--vel",
+        "actions",
+        "--out",
+        "x.smg",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("loc_train.npy"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // A corrupted native file.
+    let bad = d.join("bad.smg");
+    std::fs::write(&bad, b"SMGDATA\0\x01\0\0\0 truncated").unwrap();
+    let out = smg(&["data", "inspect", s(&bad)]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("truncated") && err.contains("bad.smg"),
+        "{err}"
+    );
+    // Bad arguments.
+    let out = smg(&[
+        "data",
+        "springs",
+        "--length",
+        "100",
+        "--quiet",
+        "--out",
+        s(d),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("length"), "{err}");
+}
