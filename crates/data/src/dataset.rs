@@ -222,6 +222,26 @@ impl Dataset {
                 return Err(DataError::ZeroDimension { field });
             }
         }
+        // Reject shapes whose buffer sizes overflow (e.g. from a crafted file) before any
+        // length arithmetic below.
+        let too_big = [
+            [dims.samples, dims.frames, dims.nodes, dims.state_dims],
+            [dims.samples, dims.frames, dims.action_dims, 1],
+            [dims.samples, dims.nodes, dims.nodes, 1],
+        ]
+        .iter()
+        .any(|f| {
+            f.iter()
+                .try_fold(1usize, |acc, &x| acc.checked_mul(x))
+                .is_none_or(|n| n > isize::MAX as usize / 4)
+        });
+        if too_big {
+            return Err(DataError::InvalidArgument {
+                field: "dims",
+                expected: "buffer sizes that fit in memory".into(),
+                found: dims.describe(),
+            });
+        }
         let quantities = if quantities.is_empty() {
             vec![Quantity::new("state", dims.state_dims, "")]
         } else {
@@ -636,6 +656,16 @@ mod tests {
         assert_eq!(ds.meta().len(), 2);
         assert_eq!(ds.quantities()[0].dims, 2);
         ds.validate().unwrap();
+    }
+
+    #[test]
+    fn absurd_shapes_are_rejected_without_overflow() {
+        let mut p = small();
+        p.dims.samples = usize::MAX / 2;
+        assert!(matches!(
+            Dataset::from_parts(p),
+            Err(DataError::InvalidArgument { field: "dims", .. })
+        ));
     }
 
     #[test]

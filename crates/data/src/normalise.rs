@@ -431,6 +431,38 @@ mod tests {
     }
 
     #[test]
+    fn nothing_to_fit_and_missing_statistics_are_errors() {
+        let dims = Dims {
+            samples: 1,
+            frames: 2,
+            nodes: 1,
+            state_dims: 1,
+            action_dims: 0,
+        };
+        let absent = Dataset::from_parts(DatasetParts {
+            dims,
+            state: vec![0.0, 0.0],
+            mask: Some(vec![false]),
+            ..DatasetParts::default()
+        })
+        .unwrap();
+        assert!(matches!(
+            Normalisation::fit(&absent),
+            Err(DataError::NothingToFit { .. })
+        ));
+        assert!(matches!(
+            absent.to_normalised(),
+            Err(DataError::NoNormalisation)
+        ));
+        let mut parts = absent.into_parts();
+        parts.units = Units::Normalised;
+        assert!(matches!(
+            Dataset::from_parts(parts),
+            Err(DataError::NormalisationMismatch { .. })
+        ));
+    }
+
+    #[test]
     fn fit_ignores_absent_nodes() {
         let dims = Dims {
             samples: 1,

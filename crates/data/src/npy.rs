@@ -182,12 +182,13 @@ fn read_array(path: &Path, allow_int: bool) -> Result<Array> {
             });
         }
     };
-    let expected_len: u64 = shape.iter().product();
-    if data.len() as u64 != expected_len {
+    let expected_len = shape.iter().try_fold(1u64, |acc, &x| acc.checked_mul(x));
+    if expected_len != Some(data.len() as u64) {
         return Err(npy_err(
             path,
             format!(
-                "shape {shape:?} needs {expected_len} values, file holds {}",
+                "shape {shape:?} needs {} values, file holds {}",
+                expected_len.map_or("too many".to_string(), |n| n.to_string()),
                 data.len()
             ),
         ));
