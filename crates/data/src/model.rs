@@ -433,6 +433,30 @@ pub trait ForwardModel {
     fn predict(&self, input: &ForecastInput) -> Result<StateTensor, ModelError>;
 }
 
+impl<M: ForwardModel + ?Sized> ForwardModel for Box<M> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn num_params(&self) -> usize {
+        (**self).num_params()
+    }
+    fn predict(&self, input: &ForecastInput) -> Result<StateTensor, ModelError> {
+        (**self).predict(input)
+    }
+}
+
+impl<M: ForwardModel + ?Sized> ForwardModel for &M {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn num_params(&self) -> usize {
+        (**self).num_params()
+    }
+    fn predict(&self, input: &ForecastInput) -> Result<StateTensor, ModelError> {
+        (**self).predict(input)
+    }
+}
+
 /// The persistence baseline: every predicted frame repeats the last context frame. Zero
 /// parameters; the floor any learned model must beat, and the reference implementation of
 /// [`ForwardModel`].

@@ -17,13 +17,15 @@
 use std::collections::BTreeMap;
 
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Dataset, DatasetParts, Dims, Quantity, SampleMeta};
 use crate::error::{DataError, Result};
 use crate::rng::{Gaussian, purpose, rng_for};
 
 /// Parameters of the springs simulation; the defaults are NRI's.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SpringsConfig {
     /// Number of balls, N (5).
     pub balls: usize,

@@ -438,6 +438,12 @@ mod tests {
         batch.input.check_prediction("integrator", &pred).unwrap();
         assert_eq!(pred.data, batch.target.data);
         // The persistence baseline is valid but not exact.
+        let boxed: Vec<Box<dyn ForwardModel>> = vec![Box::new(HoldLast), Box::new(Integrator)];
+        assert_eq!(
+            boxed[1].predict(&batch.input).unwrap().data,
+            batch.target.data
+        );
+        assert_eq!(boxed[0].name(), "hold-last");
         let hold = HoldLast.predict(&batch.input).unwrap();
         batch.input.check_prediction("hold-last", &hold).unwrap();
         assert_ne!(hold.data, batch.target.data);
