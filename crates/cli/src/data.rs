@@ -121,8 +121,21 @@ pub struct ExportNpyArgs {
 /// Options of `smg data inspect`.
 #[derive(Debug, Args)]
 pub struct InspectArgs {
-    /// The `.smg` file.
-    pub input: PathBuf,
+    /// The `.smg` file (or give `--npy-dir` to inspect a `.npy` split).
+    #[arg(required_unless_present = "npy_dir")]
+    pub input: Option<PathBuf>,
+    /// Inspect the `.npy` split `loc_/vel_/edges_{split}{suffix}.npy` in this directory instead.
+    #[arg(long, conflicts_with = "input")]
+    pub npy_dir: Option<PathBuf>,
+    /// With `--npy-dir`: split name.
+    #[arg(long, default_value = "train")]
+    pub split: String,
+    /// With `--npy-dir`: file name suffix.
+    #[arg(long, default_value = "")]
+    pub suffix: String,
+    /// With `--npy-dir`: what `vel_…` holds.
+    #[arg(long, value_enum, default_value_t = VelArg::Velocities)]
+    pub vel: VelArg,
     /// Also list every sample (edge count, present nodes, configuration).
     #[arg(long)]
     pub per_sample: bool,
@@ -188,23 +201,50 @@ pub fn run(cmd: DataCommand) -> Result<()> {
     match cmd {
         DataCommand::ImportNpy(a) => import(&a),
         DataCommand::ExportNpy(a) => export(&a),
-        DataCommand::Inspect(a) => {
-            let ds = Dataset::load(&a.input)
-                .with_context(|| format!("cannot inspect {}", a.input.display()))?;
-            print!("{}", report(&a.input, &ds, a.per_sample));
-            Ok(())
-        }
+        DataCommand::Inspect(a) => inspect(&a),
         DataCommand::Springs(a) => springs(&a),
     }
 }
 
+fn vel_meaning(v: VelArg) -> VelMeaning {
+    match v {
+        VelArg::Velocities => VelMeaning::Velocities,
+        VelArg::Actions => VelMeaning::Actions,
+        VelArg::Ignore => VelMeaning::Ignore,
+    }
+}
+
+fn inspect(a: &InspectArgs) -> Result<()> {
+    let (path, ds) = match (&a.input, &a.npy_dir) {
+        (Some(input), _) => {
+            let ds = Dataset::load(input)
+                .with_context(|| format!("cannot inspect {}", input.display()))?;
+            (input.clone(), ds)
+        }
+        (None, Some(dir)) => {
+            let opts = NpyImport {
+                vel: vel_meaning(a.vel),
+                ..NpyImport::default()
+            };
+            let ds = import_npy(dir, &a.split, &a.suffix, &opts).with_context(|| {
+                format!(
+                    "cannot inspect split `{}` (suffix `{}`) in {}",
+                    a.split,
+                    a.suffix,
+                    dir.display()
+                )
+            })?;
+            (smg_data::NpyPaths::new(dir, &a.split, &a.suffix).loc, ds)
+        }
+        (None, None) => bail!("give a .smg file or --npy-dir"),
+    };
+    print!("{}", report(&path, &ds, a.per_sample));
+    Ok(())
+}
+
 fn import(a: &ImportNpyArgs) -> Result<()> {
     let opts = NpyImport {
-        vel: match a.vel {
-            VelArg::Velocities => VelMeaning::Velocities,
-            VelArg::Actions => VelMeaning::Actions,
-            VelArg::Ignore => VelMeaning::Ignore,
-        },
+        vel: vel_meaning(a.vel),
         infer_mask: !a.no_infer_mask,
         position_unit: a.unit.clone(),
     };

@@ -96,6 +96,20 @@ fn springs_import_inspect_export_round_trip() {
     );
     assert!(report.contains("symmetric: yes"), "{report}");
     assert!(report.contains("velocity"), "{report}");
+    let npy_report = ok(&[
+        "data",
+        "inspect",
+        "--npy-dir",
+        s(d),
+        "--split",
+        "valid",
+        "--suffix",
+        "_springs5",
+    ]);
+    assert!(
+        npy_report.contains("3 samples × 9 frames × 5 nodes"),
+        "{npy_report}"
+    );
 
     // Export again (float32) and re-import: identical state.
     let out = d.join("again");
