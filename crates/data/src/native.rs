@@ -305,7 +305,10 @@ pub fn write_atomic(
         })?
         .to_string_lossy()
         .into_owned();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    // Unique per process and call, so concurrent writers never share a temporary file.
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()));
     let io_err = |action: &'static str, p: &Path| {
         let p = p.to_path_buf();
         move |cause| DataError::Io {
