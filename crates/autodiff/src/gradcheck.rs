@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::grads::Gradients;
+use crate::scalar::Scalar;
 use crate::tape::{Tape, Var};
 
 /// Settings of [`gradcheck`].
@@ -92,12 +93,11 @@ where
     F: Fn(&mut Tape<f64>, &[Var]) -> Var,
 {
     let mut tape = Tape::<f64>::new();
-    let mut projection: Option<Mat<f64>> = None;
 
     // Forward + backward once for the analytic gradients.
     let vars: Vec<Var> = inputs.iter().map(|m| tape.var_from(m)).collect();
     let out = f(&mut tape, &vars);
-    let loss = project(&mut tape, out, &mut projection, opts.seed);
+    let loss = project_to_scalar(&mut tape, out, opts.seed);
     let mut store = Gradients::new();
     tape.backward(loss, &mut store);
     let analytic: Vec<Mat<f64>> = vars
@@ -111,11 +111,11 @@ where
         .collect();
 
     let mut perturbed: Vec<Mat<f64>> = inputs.to_vec();
-    let mut eval = |tape: &mut Tape<f64>, xs: &[Mat<f64>]| -> f64 {
+    let eval = |tape: &mut Tape<f64>, xs: &[Mat<f64>]| -> f64 {
         tape.reset();
         let vars: Vec<Var> = xs.iter().map(|m| tape.var_from(m)).collect();
         let out = f(tape, &vars);
-        let loss = project(tape, out, &mut projection, opts.seed);
+        let loss = project_to_scalar(tape, out, opts.seed);
         tape.scalar(loss)
     };
 
@@ -150,28 +150,24 @@ where
     Ok(report)
 }
 
-/// Reduces `out` to a scalar with a fixed random projection (kept across evaluations).
-fn project(tape: &mut Tape<f64>, out: Var, projection: &mut Option<Mat<f64>>, seed: u64) -> Var {
+/// Reduces `out` to the scalar `Σ out ⊙ R`, where `R` is a random matrix of `out`'s shape drawn
+/// from `seed` (entries of magnitude 0.5–1.5 with random signs, so no element is ignored). The
+/// same seed and shape always give the same `R`. A `1 × 1` output is returned unchanged.
+pub fn project_to_scalar<T: Scalar>(tape: &mut Tape<T>, out: Var, seed: u64) -> Var {
     let (r, c) = tape.shape(out);
     if r == 1 && c == 1 {
         return out;
     }
-    let p = projection.get_or_insert_with(|| {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Mat::from_fn(r, c, |_, _| {
-            // Uniform in [0.5, 1.5] with random sign: no element is ignored.
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut p = Mat::<T>::zeros(r, c);
+    for j in 0..c {
+        for i in 0..r {
             let u: f64 = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
             let s = if rng.next_u32() & 1 == 0 { 1.0 } else { -1.0 };
-            s * (0.5 + u)
-        })
-    });
-    assert!(
-        p.nrows() == r && p.ncols() == c,
-        "smg-autodiff gradcheck: output shape changed between evaluations ({}x{} vs {r}x{c})",
-        p.nrows(),
-        p.ncols()
-    );
-    let pv = tape.constant_from(p);
+            p[(i, j)] = T::from_f64(s * (0.5 + u));
+        }
+    }
+    let pv = tape.constant(p);
     let prod = tape.mul(out, pv);
     tape.sum(prod)
 }

@@ -60,7 +60,9 @@ use std::num::NonZeroUsize;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 pub use faer;
-pub use gradcheck::{GradcheckError, GradcheckOptions, GradcheckReport, gradcheck, random_mat};
+pub use gradcheck::{
+    GradcheckError, GradcheckOptions, GradcheckReport, gradcheck, project_to_scalar, random_mat,
+};
 pub use grads::{Gradients, ParamId};
 pub use scalar::Scalar;
 pub use tape::{Tape, TapeMemory, Var};

@@ -1,0 +1,362 @@
+//! Checkpoints: parameters, buffers, optimiser and training state behind a checked header,
+//! written atomically.
+//!
+//! File layout (little endian):
+//!
+//! | bytes | content |
+//! |---|---|
+//! | 8 | magic `SMGCKPT\0` |
+//! | 4 | format version ([`FORMAT_VERSION`]) |
+//! | 8 | architecture hash (model configuration + parameter layout) |
+//! | 8 | payload length in bytes |
+//! | 8 | FNV-1a 64 checksum of the payload |
+//! | … | payload: [`Checkpoint`] encoded with bincode (standard configuration) |
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::NnError;
+use crate::optim::Optimizer;
+use crate::store::{Kind, ParamStore};
+
+/// Magic string at the start of every checkpoint.
+pub const MAGIC: &[u8; 8] = b"SMGCKPT\0";
+/// Current checkpoint format version.
+pub const FORMAT_VERSION: u32 = 1;
+const HEADER_LEN: usize = 8 + 4 + 8 + 8 + 8;
+
+/// FNV-1a, 64 bit: a small, stable, dependency-free hash for headers and checksums.
+#[derive(Clone, Copy, Debug)]
+pub struct Fnv(u64);
+
+impl Default for Fnv {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Fnv {
+    /// A fresh hasher.
+    pub fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+    /// Feeds bytes.
+    pub fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= b as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    /// The hash so far.
+    pub fn finish(&self) -> u64 {
+        self.0
+    }
+    /// Hash of one byte string.
+    pub fn hash(bytes: &[u8]) -> u64 {
+        let mut h = Self::new();
+        h.write(bytes);
+        h.finish()
+    }
+}
+
+/// The architecture hash of a model: its configuration (any stable textual description, e.g.
+/// the `Debug` or JSON form of its config struct) combined with the store's parameter layout.
+pub fn architecture_hash<T: smg_autodiff::Scalar>(config: &str, store: &ParamStore<T>) -> u64 {
+    let mut h = Fnv::new();
+    h.write(config.as_bytes());
+    h.write(&store.layout_hash().to_le_bytes());
+    h.finish()
+}
+
+/// One stored tensor.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct NamedTensor {
+    /// Stable name.
+    pub name: String,
+    /// Parameter or buffer.
+    pub kind: Kind,
+    /// Rows.
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+    /// Column-major values.
+    pub data: Vec<f32>,
+}
+
+/// Snapshot of every tensor of a store, in id order.
+pub fn snapshot(store: &ParamStore<f32>) -> Vec<NamedTensor> {
+    store
+        .ids()
+        .map(|id| {
+            let m = store.value(id);
+            let mut data = Vec::with_capacity(m.nrows() * m.ncols());
+            for j in 0..m.ncols() {
+                data.extend_from_slice(m.col_as_slice(j));
+            }
+            NamedTensor {
+                name: store.name(id).to_string(),
+                kind: store.kind(id),
+                rows: m.nrows(),
+                cols: m.ncols(),
+                data,
+            }
+        })
+        .collect()
+}
+
+/// Writes `tensors` into `store`, checking that names, kinds and shapes match exactly.
+/// `path` is only used in error messages. Nothing is written unless everything matches.
+pub fn restore(
+    store: &mut ParamStore<f32>,
+    tensors: &[NamedTensor],
+    path: &Path,
+) -> Result<(), NnError> {
+    let mismatch = |name: &str, message: String| NnError::ParamMismatch {
+        path: path.to_path_buf(),
+        name: name.to_string(),
+        message,
+    };
+    if tensors.len() != store.len() {
+        return Err(mismatch(
+            "*",
+            format!(
+                "checkpoint holds {} tensors, model has {}",
+                tensors.len(),
+                store.len()
+            ),
+        ));
+    }
+    for (id, t) in store.ids().zip(tensors) {
+        let m = store.value(id);
+        if t.name != store.name(id) {
+            return Err(mismatch(
+                &t.name,
+                format!("expected tensor `{}` at this position", store.name(id)),
+            ));
+        }
+        if t.kind != store.kind(id) || t.rows != m.nrows() || t.cols != m.ncols() {
+            return Err(mismatch(
+                &t.name,
+                format!(
+                    "expected {:?} {}x{}, found {:?} {}x{}",
+                    store.kind(id),
+                    m.nrows(),
+                    m.ncols(),
+                    t.kind,
+                    t.rows,
+                    t.cols
+                ),
+            ));
+        }
+        if t.data.len() != t.rows * t.cols {
+            return Err(mismatch(
+                &t.name,
+                format!("{} values for a {}x{} tensor", t.data.len(), t.rows, t.cols),
+            ));
+        }
+    }
+    for (id, t) in store.ids().collect::<Vec<_>>().into_iter().zip(tensors) {
+        let m = store.value_mut(id);
+        for j in 0..t.cols {
+            m.col_as_slice_mut(j)
+                .copy_from_slice(&t.data[j * t.rows..(j + 1) * t.rows]);
+        }
+    }
+    Ok(())
+}
+
+/// Training-loop state needed to resume exactly.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct TrainState {
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Mean training loss of each completed epoch.
+    pub train_losses: Vec<f64>,
+    /// Validation loss after each completed epoch.
+    pub valid_losses: Vec<f64>,
+    /// Best validation loss so far.
+    pub best_valid: f64,
+    /// Epoch (0-based) of the best validation loss.
+    pub best_epoch: Option<usize>,
+    /// Epochs since the last improvement.
+    pub bad_epochs: usize,
+    /// Whether early stopping has ended training.
+    pub stopped: bool,
+    /// The tensors of the best model so far.
+    pub best: Vec<NamedTensor>,
+}
+
+/// Everything a checkpoint holds.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Checkpoint {
+    /// Epochs completed when it was written.
+    pub epoch: usize,
+    /// All parameters and buffers (running statistics).
+    pub tensors: Vec<NamedTensor>,
+    /// Optimiser state, if saved.
+    pub optimizer: Option<Optimizer>,
+    /// Training-loop state, if saved by the training loop.
+    pub train: Option<TrainState>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> NnError + '_ {
+    move |source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed to
+/// disk, then renamed over the target. A crash leaves either the old file or the new one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "checkpoint".into());
+    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = fs::File::create(&tmp).map_err(io(&tmp))?;
+        f.write_all(bytes).map_err(io(&tmp))?;
+        f.sync_all().map_err(io(&tmp))?;
+        drop(f);
+        fs::rename(&tmp, path).map_err(io(path))
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+impl Checkpoint {
+    /// Encodes the checkpoint with its header.
+    pub fn to_bytes(&self, arch_hash: u64, path: &Path) -> Result<Vec<u8>, NnError> {
+        let payload =
+            bincode::serde::encode_to_vec(self, bincode::config::standard()).map_err(|e| {
+                NnError::Codec {
+                    path: path.to_path_buf(),
+                    message: e.to_string(),
+                }
+            })?;
+        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&arch_hash.to_le_bytes());
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        out.extend_from_slice(&Fnv::hash(&payload).to_le_bytes());
+        out.extend_from_slice(&payload);
+        Ok(out)
+    }
+
+    /// Saves atomically to `path`.
+    pub fn save(&self, path: &Path, arch_hash: u64) -> Result<(), NnError> {
+        let bytes = self.to_bytes(arch_hash, path)?;
+        write_atomic(path, &bytes)
+    }
+
+    /// Decodes bytes read from `path`, checking magic, version, architecture, length and
+    /// checksum before decoding anything.
+    pub fn from_bytes(bytes: &[u8], arch_hash: u64, path: &Path) -> Result<Self, NnError> {
+        let p = || path.to_path_buf();
+        let word = |off: usize| -> u64 {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&bytes[off..off + 8]);
+            u64::from_le_bytes(b)
+        };
+        if bytes.len() < 8 || &bytes[..8] != MAGIC {
+            return Err(NnError::BadMagic {
+                path: p(),
+                expected: String::from_utf8_lossy(MAGIC).into_owned(),
+                found: String::from_utf8_lossy(&bytes[..bytes.len().min(8)]).into_owned(),
+            });
+        }
+        if bytes.len() < HEADER_LEN {
+            return Err(NnError::Truncated {
+                path: p(),
+                expected: HEADER_LEN as u64,
+                found: bytes.len() as u64,
+            });
+        }
+        let mut vb = [0u8; 4];
+        vb.copy_from_slice(&bytes[8..12]);
+        let version = u32::from_le_bytes(vb);
+        if version != FORMAT_VERSION {
+            return Err(NnError::Version {
+                path: p(),
+                expected: FORMAT_VERSION,
+                found: version,
+            });
+        }
+        let found_arch = word(12);
+        if found_arch != arch_hash {
+            return Err(NnError::Architecture {
+                path: p(),
+                expected: arch_hash,
+                found: found_arch,
+            });
+        }
+        let len = word(20);
+        let sum = word(28);
+        let payload = &bytes[HEADER_LEN..];
+        if (payload.len() as u64) < len {
+            return Err(NnError::Truncated {
+                path: p(),
+                expected: len,
+                found: payload.len() as u64,
+            });
+        }
+        if payload.len() as u64 > len {
+            return Err(NnError::Codec {
+                path: p(),
+                message: format!(
+                    "{} trailing bytes after the announced {len}-byte payload",
+                    payload.len() as u64 - len
+                ),
+            });
+        }
+        let actual = Fnv::hash(payload);
+        if actual != sum {
+            return Err(NnError::Checksum {
+                path: p(),
+                expected: sum,
+                found: actual,
+            });
+        }
+        let (ckpt, used): (Checkpoint, usize) =
+            bincode::serde::decode_from_slice(payload, bincode::config::standard()).map_err(
+                |e| NnError::Codec {
+                    path: p(),
+                    message: e.to_string(),
+                },
+            )?;
+        if used != payload.len() {
+            return Err(NnError::Codec {
+                path: p(),
+                message: format!("payload decoded from {used} of {} bytes", payload.len()),
+            });
+        }
+        Ok(ckpt)
+    }
+
+    /// Loads and checks a checkpoint written for the architecture `arch_hash`.
+    pub fn load(path: &Path, arch_hash: u64) -> Result<Self, NnError> {
+        let bytes = fs::read(path).map_err(io(path))?;
+        Self::from_bytes(&bytes, arch_hash, path)
+    }
+
+    /// A checkpoint of a store's current tensors.
+    pub fn of_store(store: &ParamStore<f32>, epoch: usize, optimizer: Option<Optimizer>) -> Self {
+        Self {
+            epoch,
+            tensors: snapshot(store),
+            optimizer,
+            train: None,
+        }
+    }
+}

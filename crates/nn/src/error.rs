@@ -1,0 +1,118 @@
+//! Errors of smg-nn.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in smg-nn with input a user controls.
+#[derive(Debug, thiserror::Error)]
+pub enum NnError {
+    /// Two parameters registered under one name.
+    #[error("parameter name `{0}` is registered twice")]
+    DuplicateName(String),
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file does not start with the checkpoint magic string.
+    #[error("{path}: not an smg checkpoint (expected magic {expected:?}, found {found:?})")]
+    BadMagic {
+        /// The file.
+        path: PathBuf,
+        /// The magic string expected.
+        expected: String,
+        /// What the file starts with.
+        found: String,
+    },
+    /// The checkpoint was written by another format version.
+    #[error("{path}: checkpoint format version {found}, this build reads version {expected}")]
+    Version {
+        /// The file.
+        path: PathBuf,
+        /// Version this build reads.
+        expected: u32,
+        /// Version in the file.
+        found: u32,
+    },
+    /// The checkpoint belongs to another model architecture or configuration.
+    #[error(
+        "{path}: checkpoint is for another architecture (architecture hash {found:016x}, this model has {expected:016x})"
+    )]
+    Architecture {
+        /// The file.
+        path: PathBuf,
+        /// Hash of the model loading it.
+        expected: u64,
+        /// Hash stored in the file.
+        found: u64,
+    },
+    /// The file is shorter than its header says.
+    #[error(
+        "{path}: truncated checkpoint: header announces {expected} payload bytes, file holds {found}"
+    )]
+    Truncated {
+        /// The file.
+        path: PathBuf,
+        /// Payload bytes announced.
+        expected: u64,
+        /// Payload bytes present.
+        found: u64,
+    },
+    /// The payload does not match its checksum.
+    #[error("{path}: corrupted checkpoint: checksum {found:016x}, header says {expected:016x}")]
+    Checksum {
+        /// The file.
+        path: PathBuf,
+        /// Checksum in the header.
+        expected: u64,
+        /// Checksum of the payload read.
+        found: u64,
+    },
+    /// The payload could not be decoded or encoded.
+    #[error("{path}: checkpoint payload: {message}")]
+    Codec {
+        /// The file.
+        path: PathBuf,
+        /// Decoder message.
+        message: String,
+    },
+    /// A stored tensor does not fit the model.
+    #[error("{path}: parameter `{name}`: {message}")]
+    ParamMismatch {
+        /// The file.
+        path: PathBuf,
+        /// Parameter name.
+        name: String,
+        /// What differs.
+        message: String,
+    },
+    /// Training produced a NaN or infinite loss.
+    #[error(
+        "non-finite training loss {value} at epoch {epoch}, batch {batch}; the last good checkpoint (epoch {last_good_epoch:?}) is kept"
+    )]
+    NonFiniteLoss {
+        /// Epoch (0-based).
+        epoch: usize,
+        /// Mini-batch within the epoch.
+        batch: usize,
+        /// The loss value.
+        value: f64,
+        /// Last epoch whose state was checkpointed, if any.
+        last_good_epoch: Option<usize>,
+    },
+    /// A training configuration value is invalid.
+    #[error("invalid training configuration: {field} = {value} ({expected})")]
+    Config {
+        /// The field.
+        field: &'static str,
+        /// The value given.
+        value: String,
+        /// What is expected.
+        expected: &'static str,
+    },
+    /// An error reported by the training task.
+    #[error("training task: {0}")]
+    Task(String),
+}

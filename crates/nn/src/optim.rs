@@ -1,0 +1,257 @@
+//! Optimisers (Adam, SGD), the step learning-rate schedule and gradient clipping.
+
+use faer::Mat;
+use serde::{Deserialize, Serialize};
+use smg_autodiff::{Gradients, ParamId};
+
+use crate::error::NnError;
+use crate::store::{Kind, ParamStore};
+
+/// Adam (Kingma & Ba) with PyTorch's update and L2 weight decay:
+///
+/// ```text
+/// g ← g + λ·p;  m ← β₁m + (1−β₁)g;  v ← β₂v + (1−β₂)g²
+/// p ← p − (lr / (1−β₁ᵗ)) · m / (√v / √(1−β₂ᵗ) + ε)
+/// ```
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Adam {
+    /// Learning rate.
+    pub lr: f64,
+    /// β₁ (0.9).
+    pub beta1: f64,
+    /// β₂ (0.999).
+    pub beta2: f64,
+    /// ε (1e-8).
+    pub eps: f64,
+    /// L2 weight decay λ (0).
+    pub weight_decay: f64,
+    /// Steps taken.
+    pub t: u64,
+    /// First moments per parameter id (column-major), empty until first used.
+    m: Vec<Vec<f32>>,
+    /// Second moments per parameter id.
+    v: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    /// Adam with PyTorch's defaults and the given learning rate.
+    pub fn new(lr: f64) -> Self {
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+            t: 0,
+            m: Vec::new(),
+            v: Vec::new(),
+        }
+    }
+
+    /// Sets the weight decay.
+    pub fn with_weight_decay(mut self, wd: f64) -> Self {
+        self.weight_decay = wd;
+        self
+    }
+
+    fn step(&mut self, store: &mut ParamStore<f32>, grads: &Gradients<f32>) {
+        self.t += 1;
+        let t = self.t as i32;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let bc1 = 1.0 - self.beta1.powi(t);
+        let bc2 = 1.0 - self.beta2.powi(t);
+        let step = (self.lr / bc1) as f32;
+        let sqrt_bc2 = bc2.sqrt() as f32;
+        let (eps, wd) = (self.eps as f32, self.weight_decay as f32);
+        for (id, g) in grads.iter() {
+            if id.index() >= store.len() || store.kind(id) != Kind::Param {
+                continue;
+            }
+            let i = id.index();
+            if self.m.len() <= i {
+                self.m.resize_with(i + 1, Vec::new);
+                self.v.resize_with(i + 1, Vec::new);
+            }
+            let p = store.value_mut(id);
+            let (r, c) = (p.nrows(), p.ncols());
+            if self.m[i].len() != r * c {
+                self.m[i] = vec![0.0; r * c];
+                self.v[i] = vec![0.0; r * c];
+            }
+            let (m, v) = (&mut self.m[i], &mut self.v[i]);
+            for j in 0..c {
+                let pj = p.col_as_slice_mut(j);
+                let gj = g.col_as_slice(j);
+                let mj = &mut m[j * r..(j + 1) * r];
+                let vj = &mut v[j * r..(j + 1) * r];
+                for (((p, &g), m), v) in pj.iter_mut().zip(gj).zip(mj).zip(vj) {
+                    let g = g + wd * *p;
+                    *m = b1 * *m + (1.0 - b1) * g;
+                    *v = b2 * *v + (1.0 - b2) * g * g;
+                    let denom = v.sqrt() / sqrt_bc2 + eps;
+                    *p -= step * *m / denom;
+                }
+            }
+        }
+    }
+}
+
+/// Plain stochastic gradient descent with optional momentum and L2 weight decay (PyTorch's
+/// formulation: `b ← μb + g`, `p ← p − lr·b`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Sgd {
+    /// Learning rate.
+    pub lr: f64,
+    /// Momentum μ (0 = none).
+    pub momentum: f64,
+    /// L2 weight decay.
+    pub weight_decay: f64,
+    buf: Vec<Vec<f32>>,
+}
+
+impl Sgd {
+    /// SGD without momentum.
+    pub fn new(lr: f64) -> Self {
+        Self {
+            lr,
+            momentum: 0.0,
+            weight_decay: 0.0,
+            buf: Vec::new(),
+        }
+    }
+
+    fn step(&mut self, store: &mut ParamStore<f32>, grads: &Gradients<f32>) {
+        let (lr, mu, wd) = (
+            self.lr as f32,
+            self.momentum as f32,
+            self.weight_decay as f32,
+        );
+        for (id, g) in grads.iter() {
+            if id.index() >= store.len() || store.kind(id) != Kind::Param {
+                continue;
+            }
+            let i = id.index();
+            let p = store.value_mut(id);
+            let (r, c) = (p.nrows(), p.ncols());
+            if mu != 0.0 {
+                if self.buf.len() <= i {
+                    self.buf.resize_with(i + 1, Vec::new);
+                }
+                if self.buf[i].len() != r * c {
+                    self.buf[i] = vec![0.0; r * c];
+                }
+            }
+            for j in 0..c {
+                let pj = p.col_as_slice_mut(j);
+                let gj = g.col_as_slice(j);
+                if mu != 0.0 {
+                    let bj = &mut self.buf[i][j * r..(j + 1) * r];
+                    for ((p, &g), b) in pj.iter_mut().zip(gj).zip(bj) {
+                        *b = mu * *b + g + wd * *p;
+                        *p -= lr * *b;
+                    }
+                } else {
+                    for (p, &g) in pj.iter_mut().zip(gj) {
+                        *p -= lr * (g + wd * *p);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// An optimiser with serialisable state (saved in checkpoints).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub enum Optimizer {
+    /// Adam.
+    Adam(Adam),
+    /// SGD.
+    Sgd(Sgd),
+}
+
+impl Optimizer {
+    /// Applies one update from `grads` to the trainable parameters of `store` (buffers are
+    /// never touched).
+    pub fn step(&mut self, store: &mut ParamStore<f32>, grads: &Gradients<f32>) {
+        match self {
+            Optimizer::Adam(a) => a.step(store, grads),
+            Optimizer::Sgd(s) => s.step(store, grads),
+        }
+    }
+
+    /// The current learning rate.
+    pub fn lr(&self) -> f64 {
+        match self {
+            Optimizer::Adam(a) => a.lr,
+            Optimizer::Sgd(s) => s.lr,
+        }
+    }
+
+    /// Sets the learning rate (schedules call this at epoch boundaries).
+    pub fn set_lr(&mut self, lr: f64) {
+        match self {
+            Optimizer::Adam(a) => a.lr = lr,
+            Optimizer::Sgd(s) => s.lr = lr,
+        }
+    }
+}
+
+/// PyTorch's `StepLR`: `lr(epoch) = lr₀ · γ^⌊epoch / step_size⌋`.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct StepLr {
+    /// Epochs between decays.
+    pub step_size: usize,
+    /// Decay factor.
+    pub gamma: f64,
+}
+
+impl StepLr {
+    /// The schedule.
+    ///
+    /// # Errors
+    /// If `step_size` is zero or `gamma` is not positive and finite.
+    pub fn new(step_size: usize, gamma: f64) -> Result<Self, NnError> {
+        if step_size == 0 {
+            return Err(NnError::Config {
+                field: "step_lr.step_size",
+                value: "0".into(),
+                expected: "at least 1",
+            });
+        }
+        if !(gamma > 0.0 && gamma.is_finite()) {
+            return Err(NnError::Config {
+                field: "step_lr.gamma",
+                value: gamma.to_string(),
+                expected: "a positive finite factor",
+            });
+        }
+        Ok(Self { step_size, gamma })
+    }
+
+    /// The learning rate of `epoch` (0-based) for base rate `base`.
+    pub fn lr_at(&self, base: f64, epoch: usize) -> f64 {
+        base * self.gamma.powi((epoch / self.step_size) as i32)
+    }
+}
+
+/// Rescales all gradients together so that their global Euclidean norm is at most `max_norm`
+/// (PyTorch's `clip_grad_norm_`: factor `max_norm / (norm + 1e-6)` when `norm > max_norm`).
+/// Returns the norm before clipping.
+pub fn clip_grad_norm(grads: &mut Gradients<f32>, max_norm: f64) -> f64 {
+    let norm = grads.global_norm();
+    if norm > max_norm {
+        grads.scale((max_norm / (norm + 1e-6)) as f32);
+    }
+    norm
+}
+
+/// Copies every tensor of `src` into `dst` (same layout), e.g. to snapshot the best model.
+pub(crate) fn copy_store(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) {
+    for id in src.ids() {
+        let s: &Mat<f32> = src.value(id);
+        let d = dst.value_mut(ParamId(id.0));
+        for j in 0..s.ncols() {
+            d.col_as_slice_mut(j).copy_from_slice(s.col_as_slice(j));
+        }
+    }
+}

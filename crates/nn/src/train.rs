@@ -1,0 +1,353 @@
+//! A generic, resumable, deterministic training loop.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use smg_autodiff::{Gradients, Var};
+
+use crate::checkpoint::{self, Checkpoint, TrainState};
+use crate::error::NnError;
+use crate::optim::{Adam, Optimizer, Sgd, StepLr, clip_grad_norm};
+use crate::session::{Mode, Session};
+use crate::store::ParamStore;
+
+/// A model and its data, as seen by [`train`].
+pub trait Task {
+    /// Number of training examples; mini-batches are drawn from `0..num_train()`.
+    fn num_train(&self) -> usize;
+
+    /// The scalar training loss of the examples `batch` (a mini-batch of indices). The session
+    /// has been begun in training mode with this batch's dropout seed.
+    fn train_loss(
+        &self,
+        s: &mut Session<f32>,
+        p: &ParamStore<f32>,
+        batch: &[usize],
+    ) -> Result<Var, NnError>;
+
+    /// The validation loss of the current parameters (lower is better). Call
+    /// `s.begin(Mode::Eval, 0)` before each chunk evaluated on the session.
+    fn valid_loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>) -> Result<f64, NnError>;
+}
+
+/// Which optimiser to build.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum OptimizerConfig {
+    /// Adam with the given learning rate and L2 weight decay.
+    Adam {
+        /// Learning rate.
+        lr: f64,
+        /// Weight decay.
+        weight_decay: f64,
+    },
+    /// SGD with the given learning rate.
+    Sgd {
+        /// Learning rate.
+        lr: f64,
+    },
+}
+
+impl OptimizerConfig {
+    fn build(self) -> Optimizer {
+        match self {
+            OptimizerConfig::Adam { lr, weight_decay } => {
+                Optimizer::Adam(Adam::new(lr).with_weight_decay(weight_decay))
+            }
+            OptimizerConfig::Sgd { lr } => Optimizer::Sgd(Sgd::new(lr)),
+        }
+    }
+
+    fn lr(self) -> f64 {
+        match self {
+            OptimizerConfig::Adam { lr, .. } | OptimizerConfig::Sgd { lr } => lr,
+        }
+    }
+}
+
+/// Settings of [`train`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainConfig {
+    /// Maximum number of epochs.
+    pub epochs: usize,
+    /// Mini-batch size (the last batch of an epoch may be smaller).
+    pub batch_size: usize,
+    /// Seed of shuffling and dropout.
+    pub seed: u64,
+    /// Stop after this many epochs without a validation improvement (`None`: never).
+    pub patience: Option<usize>,
+    /// The optimiser.
+    pub optimizer: OptimizerConfig,
+    /// Learning-rate schedule per epoch.
+    pub step_lr: Option<StepLr>,
+    /// Global gradient-norm clipping.
+    pub clip_norm: Option<f64>,
+    /// Checkpoint file written after every epoch; training resumes from it if it exists.
+    pub checkpoint: Option<PathBuf>,
+    /// Stop after this many epochs of *this call* (to interrupt deliberately; `None`: run to
+    /// the end). Resuming later continues exactly where it stopped.
+    pub max_epochs_this_run: Option<usize>,
+    /// Show a progress bar on stderr (only drawn when stderr is a terminal).
+    pub progress: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 10,
+            batch_size: 32,
+            seed: 0,
+            patience: None,
+            optimizer: OptimizerConfig::Adam {
+                lr: 5e-4,
+                weight_decay: 0.0,
+            },
+            step_lr: None,
+            clip_norm: None,
+            checkpoint: None,
+            max_epochs_this_run: None,
+            progress: false,
+        }
+    }
+}
+
+/// What [`train`] did.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainReport {
+    /// Mean training loss per epoch (all epochs, including resumed ones).
+    pub train_losses: Vec<f64>,
+    /// Validation loss per epoch.
+    pub valid_losses: Vec<f64>,
+    /// Epoch (0-based) whose parameters were selected.
+    pub best_epoch: Option<usize>,
+    /// Its validation loss.
+    pub best_valid: f64,
+    /// Epochs completed in all.
+    pub epochs_done: usize,
+    /// Whether early stopping ended training.
+    pub stopped_early: bool,
+    /// Whether training is complete (all epochs or early stop) rather than interrupted by
+    /// `max_epochs_this_run`.
+    pub finished: bool,
+    /// Epochs that were already done in the checkpoint this call resumed from.
+    pub resumed_from: Option<usize>,
+}
+
+/// A 64-bit mix of the seed with a purpose and indices (SplitMix64 finaliser), so every
+/// (epoch, batch) has an independent, reproducible stream.
+pub fn mix_seed(seed: u64, parts: &[u64]) -> u64 {
+    let mut z = seed ^ 0x9E37_79B9_7F4A_7C15;
+    for &p in parts {
+        z ^= p
+            .wrapping_add(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(z << 6)
+            .wrapping_add(z >> 2);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    z
+}
+
+/// The order of training examples in `epoch`: a Fisher–Yates shuffle seeded by
+/// `(seed, epoch)`.
+pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed, &[1, epoch as u64]));
+    let mut order: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = ((rng.next_u64() as u128 * (i as u128 + 1)) >> 64) as usize;
+        order.swap(i, j);
+    }
+    order
+}
+
+fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
+    if cfg.batch_size == 0 {
+        return Err(NnError::Config {
+            field: "batch_size",
+            value: "0".into(),
+            expected: "at least 1",
+        });
+    }
+    if n == 0 {
+        return Err(NnError::Config {
+            field: "num_train",
+            value: "0".into(),
+            expected: "at least one training example",
+        });
+    }
+    let lr = cfg.optimizer.lr();
+    if !(lr > 0.0 && lr.is_finite()) {
+        return Err(NnError::Config {
+            field: "optimizer.lr",
+            value: lr.to_string(),
+            expected: "a positive finite learning rate",
+        });
+    }
+    if let Some(c) = cfg.clip_norm
+        && !(c > 0.0 && c.is_finite())
+    {
+        return Err(NnError::Config {
+            field: "clip_norm",
+            value: c.to_string(),
+            expected: "a positive finite norm",
+        });
+    }
+    Ok(())
+}
+
+/// Trains the parameters in `store` on `task`.
+///
+/// Each epoch visits the training examples in a seeded random order in mini-batches, then
+/// evaluates the validation loss. The parameters with the best validation loss are kept and
+/// written back into `store` at the end (best-model selection); training stops early after
+/// `patience` epochs without improvement. With a checkpoint path, the full state (parameters,
+/// running statistics, optimiser, history, best model) is written atomically after every epoch,
+/// and an existing checkpoint is resumed: the result is bit-identical to an uninterrupted run.
+/// `arch_hash` (see [`checkpoint::architecture_hash`]) guards against resuming another model.
+///
+/// A NaN or infinite training loss stops training with [`NnError::NonFiniteLoss`]; `store` is
+/// restored to its state at the start of that epoch and the checkpoint on disk (the last good
+/// epoch) is left untouched.
+pub fn train<M: Task>(
+    task: &M,
+    store: &mut ParamStore<f32>,
+    cfg: &TrainConfig,
+    arch_hash: u64,
+) -> Result<TrainReport, NnError> {
+    let n = task.num_train();
+    validate(cfg, n)?;
+    let base_lr = cfg.optimizer.lr();
+    let mut opt = cfg.optimizer.build();
+    let mut state = TrainState {
+        epochs_done: 0,
+        train_losses: Vec::new(),
+        valid_losses: Vec::new(),
+        best_valid: f64::INFINITY,
+        best_epoch: None,
+        bad_epochs: 0,
+        stopped: false,
+        best: checkpoint::snapshot(store),
+    };
+    let mut resumed_from = None;
+    if let Some(path) = &cfg.checkpoint
+        && path.exists()
+    {
+        let ck = Checkpoint::load(path, arch_hash)?;
+        checkpoint::restore(store, &ck.tensors, path)?;
+        if let Some(o) = ck.optimizer {
+            opt = o;
+        }
+        if let Some(t) = ck.train {
+            resumed_from = Some(t.epochs_done);
+            state = t;
+        }
+    }
+
+    let batches_per_epoch = n.div_ceil(cfg.batch_size);
+    let remaining = cfg.epochs.saturating_sub(state.epochs_done);
+    let bar = if cfg.progress && std::io::stderr().is_terminal() && !state.stopped {
+        ProgressBar::with_draw_target(
+            Some((remaining * batches_per_epoch) as u64),
+            ProgressDrawTarget::stderr(),
+        )
+    } else {
+        ProgressBar::hidden()
+    };
+    if let Ok(style) = ProgressStyle::with_template(
+        "{bar:30} {pos}/{len} batches  epoch {msg}  [{elapsed_precise}<{eta_precise}]",
+    ) {
+        bar.set_style(style);
+    }
+
+    let mut session = Session::<f32>::new();
+    let mut grads = Gradients::new();
+    let mut epoch_start = store.clone();
+    let mut run_epochs = 0;
+    while state.epochs_done < cfg.epochs && !state.stopped {
+        if cfg.max_epochs_this_run.is_some_and(|m| run_epochs >= m) {
+            break;
+        }
+        let epoch = state.epochs_done;
+        if let Some(s) = cfg.step_lr {
+            opt.set_lr(s.lr_at(base_lr, epoch));
+        }
+        crate::optim::copy_store(&mut epoch_start, store);
+        let order = epoch_order(n, cfg.seed, epoch);
+        let mut total = 0.0f64;
+        for (b, batch) in order.chunks(cfg.batch_size).enumerate() {
+            session.begin(
+                Mode::Train,
+                mix_seed(cfg.seed, &[2, epoch as u64, b as u64]),
+            );
+            let loss = task.train_loss(&mut session, store, batch)?;
+            let value = session.tape.scalar(loss) as f64;
+            if !value.is_finite() {
+                crate::optim::copy_store(store, &epoch_start);
+                return Err(NnError::NonFiniteLoss {
+                    epoch,
+                    batch: b,
+                    value,
+                    last_good_epoch: epoch.checked_sub(1),
+                });
+            }
+            total += value;
+            grads.zero();
+            session.tape.backward(loss, &mut grads);
+            session.apply_updates(store);
+            if let Some(c) = cfg.clip_norm {
+                clip_grad_norm(&mut grads, c);
+            }
+            opt.step(store, &grads);
+            bar.inc(1);
+        }
+        let train_loss = total / batches_per_epoch as f64;
+        let valid = task.valid_loss(&mut session, store)?;
+        state.train_losses.push(train_loss);
+        state.valid_losses.push(valid);
+        if valid < state.best_valid {
+            state.best_valid = valid;
+            state.best_epoch = Some(epoch);
+            state.bad_epochs = 0;
+            state.best = checkpoint::snapshot(store);
+        } else {
+            state.bad_epochs += 1;
+            if cfg.patience.is_some_and(|p| state.bad_epochs >= p) {
+                state.stopped = true;
+            }
+        }
+        state.epochs_done += 1;
+        run_epochs += 1;
+        bar.set_message(format!(
+            "{}  train {train_loss:.4e}  valid {valid:.4e}",
+            epoch + 1
+        ));
+        if let Some(path) = &cfg.checkpoint {
+            let ck = Checkpoint {
+                epoch: state.epochs_done,
+                tensors: checkpoint::snapshot(store),
+                optimizer: Some(opt.clone()),
+                train: Some(state.clone()),
+            };
+            ck.save(path, arch_hash)?;
+        }
+    }
+    bar.finish_and_clear();
+    let finished = state.stopped || state.epochs_done >= cfg.epochs;
+    if finished && state.best_epoch.is_some() {
+        let path = cfg.checkpoint.clone().unwrap_or_default();
+        checkpoint::restore(store, &state.best, &path)?;
+    }
+    Ok(TrainReport {
+        train_losses: state.train_losses,
+        valid_losses: state.valid_losses,
+        best_epoch: state.best_epoch,
+        best_valid: state.best_valid,
+        epochs_done: state.epochs_done,
+        stopped_early: state.stopped,
+        finished,
+        resumed_from,
+    })
+}

@@ -1,0 +1,418 @@
+//! Optimisers, checkpoints and the training loop.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+
+use faer::Mat;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use smg_autodiff::{Gradients, Var};
+use smg_nn::{
+    Activation, Adam, Checkpoint, Mlp, MlpBlock, Mode, NnError, Optimizer, OptimizerConfig,
+    ParamStore, Session, StepLr, Task, TrainConfig, architecture_hash, clip_grad_norm, epoch_order,
+    train,
+};
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("smg-nn-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn adam_matches_closed_form_on_a_quadratic() {
+    // f(p) = ½·a·(p − c)², gradient a·(p − c).
+    let (a, c, p0, lr) = (3.0f32, 0.5f32, 2.0f32, 0.1f64);
+    let mut store = ParamStore::<f32>::new();
+    let id = store.add_param("p", Mat::from_fn(1, 1, |_, _| p0)).unwrap();
+    let mut opt = Optimizer::Adam(Adam::new(lr));
+    // Closed-form recursion in f64.
+    let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
+    let (mut m, mut v, mut p) = (0.0f64, 0.0f64, p0 as f64);
+    for t in 1..=3 {
+        let pv = store.value(id)[(0, 0)];
+        let mut g = Gradients::new();
+        g.accumulate(id, &Mat::from_fn(1, 1, |_, _| a * (pv - c)));
+        opt.step(&mut store, &g);
+        let gr = a as f64 * (p - c as f64);
+        m = b1 * m + (1.0 - b1) * gr;
+        v = b2 * v + (1.0 - b2) * gr * gr;
+        let mhat = m / (1.0 - b1.powi(t));
+        let vhat = v / (1.0 - b2.powi(t));
+        p -= lr * mhat / (vhat.sqrt() + eps);
+        let got = store.value(id)[(0, 0)] as f64;
+        // f32 arithmetic against an f64 recursion: a few ulps of 2.0 (ε ≈ 1.2e-7).
+        assert!((got - p).abs() < 1e-5, "step {t}: {got} vs closed form {p}");
+        if t == 1 {
+            // The first Adam step has magnitude lr whatever the gradient's scale.
+            assert!((p0 as f64 - got - lr).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn sgd_step_lr_and_clipping() {
+    let mut store = ParamStore::<f32>::new();
+    let id = store
+        .add_param("p", Mat::from_fn(2, 1, |i, _| i as f32))
+        .unwrap();
+    let buf = store
+        .add_buffer("b", Mat::from_fn(1, 1, |_, _| 5.0))
+        .unwrap();
+    let mut g = Gradients::new();
+    g.accumulate(id, &Mat::from_fn(2, 1, |_, _| 3.0));
+    g.accumulate(buf, &Mat::from_fn(1, 1, |_, _| 1.0));
+    let mut sgd = Optimizer::Sgd(smg_nn::Sgd::new(0.5));
+    sgd.step(&mut store, &g);
+    assert_eq!(store.value(id)[(0, 0)], -1.5);
+    assert_eq!(store.value(id)[(1, 0)], -0.5);
+    assert_eq!(store.value(buf)[(0, 0)], 5.0, "buffers are never optimised");
+    let s = StepLr::new(100, 0.5).unwrap();
+    assert_eq!(s.lr_at(5e-4, 0), 5e-4);
+    assert_eq!(s.lr_at(5e-4, 99), 5e-4);
+    assert_eq!(s.lr_at(5e-4, 100), 2.5e-4);
+    assert_eq!(s.lr_at(5e-4, 250), 1.25e-4);
+    assert!(StepLr::new(0, 0.5).is_err());
+    // Clipping: norm of (3, 3, 1) is √19.
+    let n = clip_grad_norm(&mut g, 1.0);
+    assert!((n - 19f64.sqrt()).abs() < 1e-6);
+    assert!((g.global_norm() - 1.0).abs() < 1e-5);
+    let n2 = clip_grad_norm(&mut g, 10.0);
+    assert!(
+        (n2 - g.global_norm()).abs() < 1e-12,
+        "no change below the limit"
+    );
+}
+
+/// A small regression task: y = tanh(x₁ − x₂) + 0.3·x₃ through an MLP block and an MLP.
+struct Regression {
+    x: Mat<f32>,
+    y: Mat<f32>,
+    valid_x: Mat<f32>,
+    valid_y: Mat<f32>,
+    block: MlpBlock,
+    head: Mlp,
+    /// Make the loss NaN from this many calls on (for the NaN test).
+    poison_after: Option<usize>,
+    calls: std::cell::Cell<usize>,
+}
+
+fn data(n: usize, seed: u64) -> (Mat<f32>, Mat<f32>) {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    let x = smg_autodiff::random_mat(3, n, -1.0, 1.0, &mut r);
+    let y = Mat::from_fn(1, n, |_, j| {
+        ((x[(0, j)] - x[(1, j)]).tanh() + 0.3 * x[(2, j)]) as f32
+    });
+    (Mat::from_fn(3, n, |i, j| x[(i, j)] as f32), y)
+}
+
+impl Regression {
+    fn new(store: &mut ParamStore<f32>, seed: u64) -> Self {
+        let mut r = ChaCha8Rng::seed_from_u64(seed);
+        let block = MlpBlock::new(store, "block", 3, 16, 16, 0.1, &mut r).unwrap();
+        let head = Mlp::new(store, "head", &[16, 16, 1], Activation::Relu, false, &mut r).unwrap();
+        let (x, y) = data(96, 1);
+        let (valid_x, valid_y) = data(32, 2);
+        Self {
+            x,
+            y,
+            valid_x,
+            valid_y,
+            block,
+            head,
+            poison_after: None,
+            calls: std::cell::Cell::new(0),
+        }
+    }
+
+    fn loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>, x: Var, y: Var) -> Var {
+        let h = self.block.forward(s, p, x, None);
+        let o = self.head.forward(s, p, h);
+        let e = s.tape.sub(o, y);
+        let e = s.tape.square(e);
+        s.tape.mean(e)
+    }
+}
+
+impl Task for Regression {
+    fn num_train(&self) -> usize {
+        self.x.ncols()
+    }
+
+    fn train_loss(
+        &self,
+        s: &mut Session<f32>,
+        p: &ParamStore<f32>,
+        batch: &[usize],
+    ) -> Result<Var, NnError> {
+        self.calls.set(self.calls.get() + 1);
+        let x = s
+            .tape
+            .constant_fn(3, batch.len(), |i, j| self.x[(i, batch[j])]);
+        let poison = self.poison_after.is_some_and(|k| self.calls.get() > k);
+        let y = s.tape.constant_fn(1, batch.len(), |_, j| {
+            if poison {
+                f32::NAN
+            } else {
+                self.y[(0, batch[j])]
+            }
+        });
+        Ok(self.loss(s, p, x, y))
+    }
+
+    fn valid_loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>) -> Result<f64, NnError> {
+        s.begin(Mode::Eval, 0);
+        let x = s.tape.constant_from(&self.valid_x);
+        let y = s.tape.constant_from(&self.valid_y);
+        let l = self.loss(s, p, x, y);
+        Ok(s.tape.scalar(l) as f64)
+    }
+}
+
+fn config(epochs: usize, ckpt: Option<PathBuf>) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        batch_size: 16,
+        seed: 11,
+        patience: None,
+        optimizer: OptimizerConfig::Adam {
+            lr: 5e-3,
+            weight_decay: 0.0,
+        },
+        step_lr: Some(StepLr::new(3, 0.5).unwrap()),
+        clip_norm: Some(5.0),
+        checkpoint: ckpt,
+        max_epochs_this_run: None,
+        progress: false,
+    }
+}
+
+fn tensors(store: &ParamStore<f32>) -> Vec<Vec<f32>> {
+    smg_nn::checkpoint::snapshot(store)
+        .into_iter()
+        .map(|t| t.data)
+        .collect()
+}
+
+#[test]
+fn training_reduces_loss_and_selects_best_model() {
+    let mut store = ParamStore::new();
+    let task = Regression::new(&mut store, 3);
+    let rep = train(&task, &mut store, &config(12, None), 0).unwrap();
+    assert_eq!(rep.epochs_done, 12);
+    assert!(rep.finished && !rep.stopped_early);
+    let first = rep.train_losses[0];
+    let last = *rep.train_losses.last().unwrap();
+    assert!(last < 0.5 * first, "training loss {first} -> {last}");
+    let best = rep.best_epoch.unwrap();
+    assert_eq!(rep.best_valid, rep.valid_losses[best]);
+    assert!(rep.valid_losses.iter().all(|&v| v >= rep.best_valid));
+    // The store holds the best epoch's parameters: re-evaluating gives the best loss.
+    let mut s = Session::new();
+    let v = task.valid_loss(&mut s, &store).unwrap();
+    assert_eq!(v, rep.best_valid);
+}
+
+#[test]
+fn early_stopping_with_patience() {
+    let mut store = ParamStore::new();
+    let task = Regression::new(&mut store, 3);
+    let mut cfg = config(200, None);
+    // A negligible learning rate: validation soon stops improving.
+    cfg.optimizer = OptimizerConfig::Sgd { lr: 1e-9 };
+    cfg.step_lr = None;
+    cfg.patience = Some(2);
+    let rep = train(&task, &mut store, &cfg, 0).unwrap();
+    assert!(rep.stopped_early, "{rep:?}");
+    assert!(rep.epochs_done < 200);
+    let b = rep.best_epoch.unwrap();
+    assert_eq!(
+        rep.epochs_done,
+        b + 1 + 2,
+        "stops `patience` epochs after the best one"
+    );
+}
+
+#[test]
+fn resume_equals_uninterrupted() {
+    let dir = tmpdir("resume");
+    let mut s1 = ParamStore::new();
+    let task = Regression::new(&mut s1, 5);
+    let full = train(&task, &mut s1, &config(7, None), 0).unwrap();
+
+    let path = dir.join("ck.smgckpt");
+    let mut s2 = ParamStore::new();
+    let task2 = Regression::new(&mut s2, 5);
+    let arch = architecture_hash("regression-test", &s2);
+    let mut cfg = config(7, Some(path.clone()));
+    cfg.max_epochs_this_run = Some(3);
+    let part = train(&task2, &mut s2, &cfg, arch).unwrap();
+    assert!(!part.finished && part.epochs_done == 3);
+    // A fresh process: new store with a different init, resumed from disk.
+    let mut s3 = ParamStore::new();
+    let task3 = Regression::new(&mut s3, 99);
+    cfg.max_epochs_this_run = Some(2);
+    let part2 = train(&task3, &mut s3, &cfg, arch).unwrap();
+    assert_eq!(part2.resumed_from, Some(3));
+    cfg.max_epochs_this_run = None;
+    let rest = train(&task3, &mut s3, &cfg, arch).unwrap();
+    assert_eq!(rest.resumed_from, Some(5));
+    assert!(rest.finished);
+    assert_eq!(
+        rest.train_losses, full.train_losses,
+        "loss history bit-identical"
+    );
+    assert_eq!(rest.valid_losses, full.valid_losses);
+    assert_eq!(tensors(&s3), tensors(&s1), "weights bit-identical");
+    // Resuming a finished run changes nothing.
+    let again = train(&task3, &mut s3, &cfg, arch).unwrap();
+    assert_eq!(again.epochs_done, 7);
+    assert_eq!(tensors(&s3), tensors(&s1));
+}
+
+#[test]
+fn non_finite_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint() {
+    let dir = tmpdir("nan");
+    let path = dir.join("ck.smgckpt");
+    let mut store = ParamStore::new();
+    let mut task = Regression::new(&mut store, 3);
+    task.poison_after = Some(6 * 2 + 3); // 6 batches per epoch: NaN in epoch 2, batch 3
+    let arch = architecture_hash("nan", &store);
+    let err = train(&task, &mut store, &config(5, Some(path.clone())), arch).unwrap_err();
+    match &err {
+        NnError::NonFiniteLoss {
+            epoch,
+            batch,
+            last_good_epoch,
+            ..
+        } => {
+            assert_eq!((*epoch, *batch, *last_good_epoch), (2, 3, Some(1)));
+        }
+        e => panic!("unexpected error {e}"),
+    }
+    assert!(err.to_string().contains("non-finite training loss"));
+    let ck = Checkpoint::load(&path, arch).unwrap();
+    assert_eq!(ck.epoch, 2, "the checkpoint of the last good epoch is kept");
+    // The store was rolled back to the start of the failing epoch = the checkpoint.
+    let restored: Vec<Vec<f32>> = ck.tensors.iter().map(|t| t.data.clone()).collect();
+    assert_eq!(tensors(&store), restored);
+}
+
+#[test]
+fn checkpoint_errors_are_clear() {
+    let dir = tmpdir("ckerr");
+    let mut store = ParamStore::new();
+    let _task = Regression::new(&mut store, 3);
+    let arch = architecture_hash("a", &store);
+    let path = dir.join("model.smgckpt");
+    let ck = Checkpoint::of_store(&store, 4, Some(Optimizer::Adam(Adam::new(1e-3))));
+    ck.save(&path, arch).unwrap();
+    let back = Checkpoint::load(&path, arch).unwrap();
+    assert_eq!(back, ck, "round trip");
+    let bytes = std::fs::read(&path).unwrap();
+    let name = path.display().to_string();
+
+    // Another architecture.
+    let e = Checkpoint::load(&path, arch ^ 1).unwrap_err();
+    assert!(
+        matches!(e, NnError::Architecture { .. }) && e.to_string().contains(&name),
+        "{e}"
+    );
+    // Truncated.
+    let p2 = dir.join("trunc.smgckpt");
+    std::fs::write(&p2, &bytes[..bytes.len() - 10]).unwrap();
+    let e = Checkpoint::load(&p2, arch).unwrap_err();
+    assert!(
+        matches!(e, NnError::Truncated { .. }) && e.to_string().contains("trunc.smgckpt"),
+        "{e}"
+    );
+    std::fs::write(&p2, &bytes[..20]).unwrap();
+    assert!(matches!(
+        Checkpoint::load(&p2, arch).unwrap_err(),
+        NnError::Truncated { .. }
+    ));
+    // Corrupted payload byte.
+    let mut bad = bytes.clone();
+    let k = bad.len() - 100;
+    bad[k] ^= 0x55;
+    std::fs::write(&p2, &bad).unwrap();
+    assert!(matches!(
+        Checkpoint::load(&p2, arch).unwrap_err(),
+        NnError::Checksum { .. }
+    ));
+    // Wrong version.
+    let mut bad = bytes.clone();
+    bad[8] = 99;
+    std::fs::write(&p2, &bad).unwrap();
+    let e = Checkpoint::load(&p2, arch).unwrap_err();
+    assert!(matches!(e, NnError::Version { found: 99, .. }), "{e}");
+    // Not a checkpoint at all.
+    std::fs::write(&p2, b"hello world, not a checkpoint").unwrap();
+    assert!(matches!(
+        Checkpoint::load(&p2, arch).unwrap_err(),
+        NnError::BadMagic { .. }
+    ));
+    std::fs::write(&p2, b"").unwrap();
+    assert!(matches!(
+        Checkpoint::load(&p2, arch).unwrap_err(),
+        NnError::BadMagic { .. }
+    ));
+    // Missing file.
+    assert!(matches!(
+        Checkpoint::load(&dir.join("none"), arch).unwrap_err(),
+        NnError::Io { .. }
+    ));
+    // Right hash but tensors of another model (hash deliberately reused).
+    let mut other = ParamStore::<f32>::new();
+    other.add_param("x", Mat::zeros(1, 1)).unwrap();
+    let e = smg_nn::checkpoint::restore(&mut other, &back.tensors, &path).unwrap_err();
+    assert!(matches!(e, NnError::ParamMismatch { .. }), "{e}");
+    // Resuming training from a checkpoint of another architecture is refused.
+    let mut s2 = ParamStore::new();
+    let task2 = Regression::new(&mut s2, 3);
+    let mut cfg = config(2, Some(path.clone()));
+    cfg.max_epochs_this_run = None;
+    let e = train(&task2, &mut s2, &cfg, arch ^ 7).unwrap_err();
+    assert!(matches!(e, NnError::Architecture { .. }));
+    // No temporary files are left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp-"))
+        .collect();
+    assert!(leftovers.is_empty());
+}
+
+#[test]
+fn config_errors() {
+    let mut store = ParamStore::new();
+    let task = Regression::new(&mut store, 3);
+    let mut cfg = config(1, None);
+    cfg.batch_size = 0;
+    assert!(matches!(
+        train(&task, &mut store, &cfg, 0),
+        Err(NnError::Config {
+            field: "batch_size",
+            ..
+        })
+    ));
+    let mut cfg = config(1, None);
+    cfg.optimizer = OptimizerConfig::Adam {
+        lr: f64::NAN,
+        weight_decay: 0.0,
+    };
+    assert!(train(&task, &mut store, &cfg, 0).is_err());
+}
+
+#[test]
+fn epoch_order_is_a_seeded_permutation() {
+    let a = epoch_order(50, 1, 0);
+    let mut sorted = a.clone();
+    sorted.sort_unstable();
+    assert_eq!(sorted, (0..50).collect::<Vec<_>>());
+    assert_eq!(a, epoch_order(50, 1, 0));
+    assert_ne!(a, epoch_order(50, 1, 1));
+    assert_ne!(a, epoch_order(50, 2, 0));
+}
