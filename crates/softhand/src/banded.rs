@@ -86,6 +86,13 @@ impl BandMatrix {
     /// Fails with [`SoftHandError::NotPositiveDefinite`] (and leaves the matrix partly
     /// overwritten) when a pivot is not positive or not finite.
     pub fn cholesky_in_place(mut self) -> Result<BandCholesky> {
+        self.factor_in_place()?;
+        Ok(BandCholesky { l: self })
+    }
+
+    /// Overwrites the matrix with its Cholesky factor `L` (reusing the allocation); use
+    /// [`BandMatrix::solve_factored`] afterwards. On failure the content is unspecified.
+    pub fn factor_in_place(&mut self) -> Result<()> {
         let (n, w) = (self.n, self.w);
         let stride = w + 1;
         for i in 0..n {
@@ -108,7 +115,13 @@ impl BandMatrix {
                 }
             }
         }
-        Ok(BandCholesky { l: self })
+        Ok(())
+    }
+
+    /// Solves `A x = b` in place with a matrix already overwritten by
+    /// [`BandMatrix::factor_in_place`].
+    pub fn solve_factored(&self, b: &mut [f64]) {
+        band_solve(self, b);
     }
 }
 
@@ -121,9 +134,15 @@ pub struct BandCholesky {
 impl BandCholesky {
     /// Solves `A x = b` in place (`b` becomes `x`).
     pub fn solve_in_place(&self, b: &mut [f64]) {
-        let (n, w) = (self.l.n, self.l.w);
+        band_solve(&self.l, b);
+    }
+}
+
+fn band_solve(l: &BandMatrix, b: &mut [f64]) {
+    {
+        let (n, w) = (l.n, l.w);
         let stride = w + 1;
-        let d = &self.l.data;
+        let d = &l.data;
         // forward: L y = b
         for i in 0..n {
             let j0 = i.saturating_sub(w);

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::banded::{BandCholesky, BandMatrix};
+use crate::banded::BandMatrix;
 use crate::beam::{BeamElement, SHEAR_CORRECTION};
 use crate::cable::CablePath;
 use crate::error::{Result, SoftHandError, invalid};
@@ -602,6 +602,7 @@ fn add_cable_hessian(cable: &CablePath, q: &[f64], tension: f64, a: &mut BandMat
 /// Reusable buffers and the time stepper of one finger.
 #[derive(Debug, Clone)]
 pub struct Stepper {
+    a: BandMatrix,
     rhs: Vec<f64>,
     force: Vec<f64>,
     grad: Vec<f64>,
@@ -618,6 +619,7 @@ impl Stepper {
     pub fn new(model: &FingerModel, reference: &FingerState) -> Self {
         let n = 3 * model.num_nodes();
         Self {
+            a: BandMatrix::zeros(model.num_free(), model.half_bandwidth),
             rhs: vec![0.0; model.num_free()],
             force: vec![0.0; n],
             grad: vec![0.0; n],
@@ -628,9 +630,54 @@ impl Stepper {
         }
     }
 
+    /// Fills `self.a` with the system matrix and `self.force` with the internal force.
+    fn assemble(&mut self, model: &FingerModel, q: &[f64], geometric: bool) {
+        let p = &model.params;
+        let inv_h = 1.0 / p.dt;
+        let mass_coef = inv_h * inv_h + p.damping_mass * inv_h;
+        let km_scale = 1.0 + p.damping_stiffness * inv_h;
+        let a = &mut self.a;
+        a.clear();
+        self.force.iter_mut().for_each(|x| *x = 0.0);
+        for i in 1..model.num_nodes() {
+            let d = 3 * (i - 1);
+            a.add_lower(d, d, model.mass[i] * mass_coef);
+            a.add_lower(d + 1, d + 1, model.mass[i] * mass_coef);
+            a.add_lower(d + 2, d + 2, model.inertia[i] * mass_coef);
+        }
+        for e in &model.elements {
+            let st = e.evaluate(node(q, e.a), node(q, e.b));
+            for k in 0..3 {
+                self.force[3 * e.a + k] += st.force[k];
+                self.force[3 * e.b + k] += st.force[3 + k];
+            }
+            let km = st.material_tangent();
+            let kg = if geometric {
+                st.geometric_tangent()
+            } else {
+                [[0.0; 6]; 6]
+            };
+            for pp in 0..6 {
+                let gp = 3 * if pp < 3 { e.a } else { e.b } + pp % 3;
+                if gp < 3 {
+                    continue;
+                }
+                for r in 0..6 {
+                    let gr = 3 * if r < 3 { e.a } else { e.b } + r % 3;
+                    if gr < 3 || gr > gp {
+                        continue;
+                    }
+                    a.add_lower(gp - 3, gr - 3, km_scale * km[pp][r] + kg[pp][r]);
+                }
+            }
+        }
+    }
+
     /// One backward-Euler step of length h with one linearised solve:
     /// `[M(1/h² + α/h) + K + (β/h)K_m + T∇²L] Δq = M v/h + f_ext − f_int(q) − T Gᵀ`,
-    /// with the tension from the tension-only constraint in displacement mode.
+    /// with the tension from the tension-only constraint in displacement mode. If the matrix is
+    /// not positive definite, the step is retried without the geometric terms (counted in
+    /// [`Stepper::fallbacks`]); if that fails too, the error is returned.
     pub fn step(
         &mut self,
         model: &FingerModel,
@@ -638,23 +685,9 @@ impl Stepper {
         act: Actuation,
     ) -> Result<()> {
         let p = &model.params;
-        let h = p.dt;
+        let inv_h = 1.0 / p.dt;
         let n = model.num_nodes();
-        let nf = model.num_free();
-        let inv_h = 1.0 / h;
-        let mass_coef = inv_h * inv_h + p.damping_mass * inv_h;
         self.steps += 1;
-
-        let mut a = BandMatrix::zeros(nf, model.half_bandwidth);
-        for i in 1..n {
-            let d = 3 * (i - 1);
-            a.add_lower(d, d, model.mass[i] * mass_coef);
-            a.add_lower(d + 1, d + 1, model.mass[i] * mass_coef);
-            a.add_lower(d + 2, d + 2, model.inertia[i] * mass_coef);
-        }
-        let a_mass = a.clone();
-        model.assemble_tangent(&state.q, &mut a, 1.0, p.damping_stiffness * inv_h, true);
-        model.internal_force(&state.q, &mut self.force);
         let cable_on = !matches!(act, Actuation::Free);
         let length = if cable_on {
             model.cable.length_and_gradient(&state.q, &mut self.grad)
@@ -666,18 +699,15 @@ impl Stepper {
             Actuation::Displacement(_) => state.tension,
             Actuation::Force(t) => t,
         };
+        self.assemble(model, &state.q, true);
         if hess_t > 0.0 {
-            add_cable_hessian(&model.cable, &state.q, hess_t, &mut a);
+            add_cable_hessian(&model.cable, &state.q, hess_t, &mut self.a);
         }
-        let chol: BandCholesky = match a.cholesky_in_place() {
-            Ok(c) => c,
-            Err(_) => {
-                self.fallbacks += 1;
-                let mut a2 = a_mass;
-                model.assemble_tangent(&state.q, &mut a2, 1.0, p.damping_stiffness * inv_h, false);
-                a2.cholesky_in_place()?
-            }
-        };
+        if self.a.factor_in_place().is_err() {
+            self.fallbacks += 1;
+            self.assemble(model, &state.q, false);
+            self.a.factor_in_place()?;
+        }
         for i in 1..n {
             for k in 0..3 {
                 let m = if k < 2 {
@@ -699,14 +729,14 @@ impl Stepper {
                 *r -= t * g;
             }
         }
-        chol.solve_in_place(&mut self.rhs);
+        self.a.solve_factored(&mut self.rhs);
         let mut tension = 0.0;
         match act {
             Actuation::Free => {}
             Actuation::Force(t) => tension = t,
             Actuation::Displacement(delta) => {
                 self.b.copy_from_slice(&self.grad[3..]);
-                chol.solve_in_place(&mut self.b);
+                self.a.solve_factored(&mut self.b);
                 let g_free = length - (self.rest_length - delta)
                     + self.grad[3..]
                         .iter()

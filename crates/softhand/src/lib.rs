@@ -10,7 +10,8 @@
 //! - [`finger`]: geometry, the FE model, the time step ([`Stepper`]) and static solves;
 //! - [`gripper`]: slots on the palm, 3-D placement, whole-hand trajectories;
 //! - [`necklace`]: configurations up to rotation (thesis Eq. 5.2);
-//! - [`motion`]: the six motion families of thesis Table 5.1.
+//! - [`motion`]: the six motion families of thesis Table 5.1;
+//! - [`suite`]: the thesis' six data sets as [`smg_data::Dataset`]s, and writing them.
 //!
 //! ```
 //! use smg_softhand::{FingerGeometry, FingerParams, Material, PreparedFinger, Timing};
@@ -36,6 +37,7 @@ pub mod gripper;
 pub mod material;
 pub mod motion;
 pub mod necklace;
+pub mod suite;
 
 pub use error::{Result, SoftHandError};
 pub use finger::{
@@ -45,3 +47,4 @@ pub use gripper::{BendDirection, HandSpec, HandTrajectory, Placement, PreparedFi
 pub use material::Material;
 pub use motion::{ALL_FAMILIES, MotionFamily, MotionSpec, WaveParams};
 pub use necklace::{Configuration, SLOTS, configurations, necklace_counts};
+pub use suite::{ALL_SETS, SetName, SuiteConfig, generate_set, generate_suite, write_suite};

@@ -1,0 +1,486 @@
+//! The thesis' six data sets (§5.1.3): which configurations, materials and motions go where,
+//! and their generation as [`smg_data::Dataset`]s.
+//!
+//! ## The design (also in `docs/datasets-thesis-suite.md`)
+//! - **Configurations.** The 43 four-finger necklaces sorted by canonical mask, index c = 0..42.
+//!   *Held out*: every third one from index 1, the 13 indices 1, 4, …, 37. *Training*: the other
+//!   30. The 19 three-finger necklaces are used only by Testset 3.
+//! - **Materials.** Four (E, ν) pairs M0..M3 ([`SuiteConfig::materials`]).
+//! - **Motion families.** Training: tri+tri, sincoscube, cos+tri (F0..F2). Unseen: tri+sincos,
+//!   tri+random, sin+sin+sin (Testset 1); sin+sin+sin is also Testset 0's unseen actuation.
+//! - **Combinations.** Training family Fi with material Mj is *seen* unless (i + j) mod 4 = 3;
+//!   the 3 held-out combinations are (F0, M3), (F1, M2), (F2, M1); the 9 seen ones are listed
+//!   in order of i then j.
+//!
+//! | set | samples | sample k uses |
+//! |---|---|---|
+//! | Trainset | 300 | training config ⌊k/10⌋, seen combo k mod 9 |
+//! | Testset 0 | 180 | held-out config k mod 13; k even: held-out combo ⌊k/2⌋ mod 3; k odd: sin+sin+sin with M(⌊k/2⌋ mod 4) |
+//! | Testset 1 | 360 | training config k mod 30, unseen family ⌊k/30⌋ mod 3, M(⌊k/90⌋), Gaussian noise σ = 0.2 mm |
+//! | Testset 2 | 120 | held-out config ⌊k/12⌋ (the first 10), seen combo k mod 9 |
+//! | Testset 3 | 228 | three-finger config ⌊k/12⌋, seen combo k mod 9, 4th finger absent (masked, zeros) |
+//! | Testset 4 | 300 | as Trainset, fresh trajectories, the 12 nodes shuffled per sample |
+//!
+//! Every trajectory draws its motion parameters from its own stream
+//! `rng_for(seed, TRAJECTORY, 1_000_000·set + k)`, so no two samples of the suite share a
+//! trajectory, and the data are bit-identical for any number of threads.
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use smg_data::rng::{purpose_id, rng_for};
+use smg_data::{Dataset, DatasetParts, Dims, Quantity, SampleMeta};
+
+use crate::error::{Result, SoftHandError, invalid};
+use crate::finger::{FingerGeometry, FingerParams};
+use crate::gripper::{Placement, PreparedFinger, Timing};
+use crate::material::Material;
+use crate::motion::{MotionFamily, MotionSpec};
+use crate::necklace::{Configuration, configurations};
+
+/// Purpose id of the per-trajectory motion streams.
+pub const TRAJECTORY: u64 = purpose_id("smg-softhand/trajectory");
+/// Purpose id mixed into the seed of Testset 1's observation noise.
+pub const NOISE_SEED: u64 = purpose_id("smg-softhand/testset1-noise");
+/// Purpose id mixed into the seed of Testset 4's node permutations.
+pub const PERMUTE_SEED: u64 = purpose_id("smg-softhand/testset4-permutation");
+
+/// Fingers per sample in the data (3 points each): 4, so N = 12 nodes.
+pub const MAX_FINGERS: usize = 4;
+/// Sampled points per finger.
+pub const POINTS_PER_FINGER: usize = 3;
+
+/// The six sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum SetName {
+    /// Training set (300 samples).
+    Trainset,
+    /// Baseline test set (180).
+    Testset0,
+    /// Unseen motions with observation noise (360).
+    Testset1,
+    /// Unseen configurations (120).
+    Testset2,
+    /// Three fingers, the fourth masked (228).
+    Testset3,
+    /// Shuffled node order (300).
+    Testset4,
+}
+
+/// All six sets in order.
+pub const ALL_SETS: [SetName; 6] = [
+    SetName::Trainset,
+    SetName::Testset0,
+    SetName::Testset1,
+    SetName::Testset2,
+    SetName::Testset3,
+    SetName::Testset4,
+];
+
+impl SetName {
+    /// File stem: `trainset`, `testset0`, … `testset4`.
+    pub fn file_stem(self) -> &'static str {
+        match self {
+            SetName::Trainset => "trainset",
+            SetName::Testset0 => "testset0",
+            SetName::Testset1 => "testset1",
+            SetName::Testset2 => "testset2",
+            SetName::Testset3 => "testset3",
+            SetName::Testset4 => "testset4",
+        }
+    }
+
+    /// Number of samples of the set.
+    pub fn samples(self) -> usize {
+        match self {
+            SetName::Trainset => 300,
+            SetName::Testset0 => 180,
+            SetName::Testset1 => 360,
+            SetName::Testset2 => 120,
+            SetName::Testset3 => 228,
+            SetName::Testset4 => 300,
+        }
+    }
+
+    fn index(self) -> u64 {
+        ALL_SETS.iter().position(|s| *s == self).unwrap_or(0) as u64
+    }
+}
+
+/// Training motion families F0..F2.
+pub const TRAIN_FAMILIES: [MotionFamily; 3] = [
+    MotionFamily::TriTri,
+    MotionFamily::SinCosCube,
+    MotionFamily::CosTri,
+];
+/// Unseen motion families of Testset 1.
+pub const UNSEEN_FAMILIES: [MotionFamily; 3] = [
+    MotionFamily::TriSinCos,
+    MotionFamily::TriRandom,
+    MotionFamily::SinSinSin,
+];
+/// Testset 0's unseen actuation family.
+pub const TESTSET0_FAMILY: MotionFamily = MotionFamily::SinSinSin;
+
+/// Settings of the suite (defaults = the documented thesis suite).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuiteConfig {
+    /// Global seed.
+    pub seed: u64,
+    /// Finger geometry.
+    pub geometry: FingerGeometry,
+    /// Physics parameters except the material (replaced per sample).
+    pub params: FingerParams,
+    /// Palm placement.
+    pub placement: Placement,
+    /// Frames and internal steps per frame.
+    pub timing: Timing,
+    /// Cable command ranges.
+    pub motion: MotionSpec,
+    /// The four materials M0..M3.
+    pub materials: [Material; 4],
+    /// Standard deviation of Testset 1's observation noise (mm).
+    pub noise_std_mm: f64,
+}
+
+impl Default for SuiteConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            geometry: FingerGeometry::thesis(),
+            params: FingerParams::default(),
+            placement: Placement::default(),
+            timing: Timing::default(),
+            motion: MotionSpec::default(),
+            materials: [
+                Material::new(300.0, 0.45),
+                Material::new(450.0, 0.30),
+                Material::new(650.0, 0.49),
+                Material::new(900.0, 0.40),
+            ],
+            noise_std_mm: 0.2,
+        }
+    }
+}
+
+/// What one sample of a set is made of.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SamplePlan {
+    /// Position of the sample in its set.
+    pub index: usize,
+    /// The configuration.
+    pub configuration: Configuration,
+    /// Index into [`SuiteConfig::materials`].
+    pub material: usize,
+    /// Motion family (the same on every finger).
+    pub family: MotionFamily,
+    /// Index of the trajectory stream (unique over the whole suite).
+    pub stream: u64,
+}
+
+/// The 4-finger configurations split into (training, held-out), see the module docs.
+pub fn four_finger_split() -> (Vec<Configuration>, Vec<Configuration>) {
+    let all = configurations(4);
+    let (mut train, mut held) = (Vec::new(), Vec::new());
+    for (i, c) in all.into_iter().enumerate() {
+        if i % 3 == 1 && i <= 37 {
+            held.push(c);
+        } else {
+            train.push(c);
+        }
+    }
+    (train, held)
+}
+
+/// Whether training family `f` with material `m` is a seen (training) combination.
+pub fn is_seen_combo(f: usize, m: usize) -> bool {
+    (f + m) % 4 != 3
+}
+
+/// The 9 seen (family, material) combinations in order of family then material.
+pub fn seen_combos() -> Vec<(usize, usize)> {
+    (0..3)
+        .flat_map(|f| (0..4).map(move |m| (f, m)))
+        .filter(|(f, m)| is_seen_combo(*f, *m))
+        .collect()
+}
+
+/// The 3 held-out (family, material) combinations.
+pub fn unseen_combos() -> Vec<(usize, usize)> {
+    (0..3)
+        .flat_map(|f| (0..4).map(move |m| (f, m)))
+        .filter(|(f, m)| !is_seen_combo(*f, *m))
+        .collect()
+}
+
+/// The plan of every sample of a set.
+pub fn plan(set: SetName) -> Vec<SamplePlan> {
+    let (train, held) = four_finger_split();
+    let three = configurations(3);
+    let seen = seen_combos();
+    let unseen = unseen_combos();
+    let base = 1_000_000 * set.index();
+    (0..set.samples())
+        .map(|k| {
+            let (configuration, family, material) = match set {
+                SetName::Trainset | SetName::Testset4 => {
+                    let (f, m) = seen[k % seen.len()];
+                    (train[k / 10].clone(), TRAIN_FAMILIES[f], m)
+                }
+                SetName::Testset0 => {
+                    let c = held[k % held.len()].clone();
+                    if k % 2 == 0 {
+                        let (f, m) = unseen[(k / 2) % unseen.len()];
+                        (c, TRAIN_FAMILIES[f], m)
+                    } else {
+                        (c, TESTSET0_FAMILY, (k / 2) % 4)
+                    }
+                }
+                SetName::Testset1 => (train[k % 30].clone(), UNSEEN_FAMILIES[(k / 30) % 3], k / 90),
+                SetName::Testset2 => {
+                    let (f, m) = seen[k % seen.len()];
+                    (held[k / 12].clone(), TRAIN_FAMILIES[f], m)
+                }
+                SetName::Testset3 => {
+                    let (f, m) = seen[k % seen.len()];
+                    (three[k / 12].clone(), TRAIN_FAMILIES[f], m)
+                }
+            };
+            SamplePlan {
+                index: k,
+                configuration,
+                material,
+                family,
+                stream: base + k as u64,
+            }
+        })
+        .collect()
+}
+
+/// One simulated sample before assembly.
+struct SampleOut {
+    state: Vec<f32>,
+    actions: Vec<f32>,
+    meta: SampleMeta,
+    fingers: usize,
+}
+
+fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<SampleOut> {
+    let material = cfg.materials[p.material];
+    let params = FingerParams {
+        material,
+        ..cfg.params
+    };
+    let finger = PreparedFinger::new(&cfg.geometry, params)?;
+    let slots = p.configuration.slots();
+    let frames = cfg.timing.frames;
+    let n = MAX_FINGERS * POINTS_PER_FINGER;
+    let mut state = vec![0.0f32; frames * n * 3];
+    let mut actions = vec![0.0f32; frames * MAX_FINGERS];
+    let mut rng = rng_for(cfg.seed, TRAJECTORY, p.stream);
+    let mut amps = Vec::new();
+    for (fi, slot) in slots.iter().enumerate() {
+        let (wave, cmd) = cfg.motion.command(p.family, frames, &mut rng);
+        amps.push(format!("{:.4}", wave.amplitude));
+        let tr = finger.simulate(&cmd, cfg.timing)?;
+        for t in 0..frames {
+            for (k, pt) in tr.points[t].iter().enumerate() {
+                let w = cfg.placement.world(*slot, *pt);
+                let i = (t * n + fi * POINTS_PER_FINGER + k) * 3;
+                for d in 0..3 {
+                    state[i + d] = w[d] as f32;
+                }
+            }
+            actions[t * MAX_FINGERS + fi] = cmd[t] as f32;
+        }
+    }
+    let mut meta = SampleMeta {
+        configuration: p.configuration.label(),
+        material: format!("M{}", p.material),
+        motion: p.family.name().to_string(),
+        seed: Some(cfg.seed),
+        ..SampleMeta::default()
+    };
+    let slot_list = slots
+        .iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    for (k, v) in [
+        ("set", set.file_stem().to_string()),
+        ("index", p.index.to_string()),
+        ("stream", p.stream.to_string()),
+        ("slots", slot_list),
+        ("young_kpa", format!("{}", material.young_kpa)),
+        ("poisson", format!("{}", material.poisson)),
+        (
+            "constrained_modulus_kpa",
+            format!("{:.3}", material.constrained_modulus()),
+        ),
+        ("amplitudes", amps.join(",")),
+    ] {
+        meta.extra.insert(k.to_string(), v);
+    }
+    Ok(SampleOut {
+        state,
+        actions,
+        meta,
+        fingers: slots.len(),
+    })
+}
+
+fn data_err(e: smg_data::DataError) -> SoftHandError {
+    SoftHandError::Data(e.to_string())
+}
+
+/// Generates one set; `progress(done)` is called (from worker threads) after each sample.
+pub fn generate_set(
+    cfg: &SuiteConfig,
+    set: SetName,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Dataset> {
+    cfg.motion.validate()?;
+    if !(cfg.noise_std_mm.is_finite() && cfg.noise_std_mm >= 0.0) {
+        return Err(invalid(
+            "suite.noise_std_mm",
+            "a finite value >= 0",
+            cfg.noise_std_mm,
+        ));
+    }
+    let plans = plan(set);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let outs: Vec<SampleOut> = plans
+        .par_iter()
+        .map(|p| {
+            let out = simulate_sample(cfg, set, p);
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            out
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let frames = cfg.timing.frames;
+    let n = MAX_FINGERS * POINTS_PER_FINGER;
+    let s = outs.len();
+    let mut parts = DatasetParts {
+        dims: Dims {
+            samples: s,
+            frames,
+            nodes: n,
+            state_dims: 3,
+            action_dims: MAX_FINGERS,
+        },
+        quantities: vec![Quantity::new("position", 3, "mm")],
+        state: Vec::with_capacity(s * frames * n * 3),
+        actions: Vec::with_capacity(s * frames * MAX_FINGERS),
+        edges: Some(Vec::with_capacity(s * n * n)),
+        mask: Some(Vec::with_capacity(s * n)),
+        meta: Vec::with_capacity(s),
+        ..DatasetParts::default()
+    };
+    for o in outs {
+        parts.state.extend_from_slice(&o.state);
+        parts.actions.extend_from_slice(&o.actions);
+        let mut e = vec![0u8; n * n];
+        for f in 0..o.fingers {
+            let b = f * POINTS_PER_FINGER;
+            for (i, j) in [(0, 1), (1, 2)] {
+                e[(b + i) * n + b + j] = 1;
+                e[(b + j) * n + b + i] = 1;
+            }
+        }
+        if let Some(edges) = parts.edges.as_mut() {
+            edges.extend_from_slice(&e);
+        }
+        if let Some(mask) = parts.mask.as_mut() {
+            mask.extend((0..n).map(|k| k < o.fingers * POINTS_PER_FINGER));
+        }
+        parts.meta.push(o.meta);
+    }
+    let ds = Dataset::from_parts(parts).map_err(data_err)?;
+    match set {
+        SetName::Testset1 => {
+            let ds = ds
+                .add_noise(cfg.noise_std_mm, cfg.seed ^ NOISE_SEED)
+                .map_err(data_err)?;
+            let mut meta = ds.meta().to_vec();
+            for m in &mut meta {
+                m.extra
+                    .insert("noise_std_mm".into(), format!("{}", cfg.noise_std_mm));
+            }
+            let mut ds = ds;
+            ds.set_meta(meta).map_err(data_err)?;
+            Ok(ds)
+        }
+        SetName::Testset4 => {
+            let perms: Vec<Vec<usize>> = (0..s)
+                .map(|k| smg_data::node_permutation(n, cfg.seed ^ PERMUTE_SEED, k as u64))
+                .collect();
+            ds.permute_nodes_with(&perms).map_err(data_err)
+        }
+        _ => Ok(ds),
+    }
+}
+
+/// Generates all six sets in order; `progress(set, done, total)` after each sample.
+pub fn generate_suite(
+    cfg: &SuiteConfig,
+    progress: &(dyn Fn(SetName, usize, usize) + Sync),
+) -> Result<Vec<(SetName, Dataset)>> {
+    ALL_SETS
+        .iter()
+        .map(|&set| {
+            let total = set.samples();
+            generate_set(cfg, set, &|done| progress(set, done, total)).map(|d| (set, d))
+        })
+        .collect()
+}
+
+/// Output formats of [`write_suite`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WriteOptions {
+    /// Also export each set as `.npy` in the NRI/SMG layout (`loc_`, `vel_`, `edges_` files).
+    pub npy: bool,
+}
+
+/// Generates all six sets and writes them to `dir` as `{set}.smg` (and `.npy` files with
+/// `opts.npy`) plus `suite.json` (the configuration). Returns the paths written.
+pub fn write_suite(
+    cfg: &SuiteConfig,
+    dir: &Path,
+    opts: WriteOptions,
+    progress: &(dyn Fn(SetName, usize, usize) + Sync),
+) -> Result<Vec<PathBuf>> {
+    let io = |path: &Path, e: &dyn std::fmt::Display| SoftHandError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    std::fs::create_dir_all(dir).map_err(|e| io(dir, &e))?;
+    let mut written = Vec::new();
+    let cfg_path = dir.join("suite.json");
+    let json = serde_json::to_string_pretty(cfg).map_err(|e| io(&cfg_path, &e))?;
+    smg_data::native::write_atomic(&cfg_path, |f| {
+        use std::io::Write;
+        f.write_all(json.as_bytes())
+    })
+    .map_err(data_err)?;
+    written.push(cfg_path);
+    for &set in &ALL_SETS {
+        let total = set.samples();
+        let ds = generate_set(cfg, set, &|done| progress(set, done, total))?;
+        let path = dir.join(format!("{}.smg", set.file_stem()));
+        ds.save(&path).map_err(data_err)?;
+        written.push(path);
+        if opts.npy {
+            let paths = smg_data::export_npy(
+                &ds,
+                dir,
+                set.file_stem(),
+                "_softhand",
+                &smg_data::NpyExport::default(),
+            )
+            .map_err(data_err)?;
+            written.extend(paths);
+        }
+    }
+    Ok(written)
+}

@@ -1,0 +1,231 @@
+//! The thesis suite: sizes, the documented disjointness, data layout and determinism.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeSet;
+
+use smg_softhand::suite::{
+    ALL_SETS, SetName, SuiteConfig, TESTSET0_FAMILY, TRAIN_FAMILIES, UNSEEN_FAMILIES,
+    four_finger_split, generate_set, plan,
+};
+use smg_softhand::{Configuration, Timing, configurations};
+
+fn configs(set: SetName) -> BTreeSet<Configuration> {
+    plan(set).into_iter().map(|p| p.configuration).collect()
+}
+
+#[test]
+fn plans_have_the_thesis_sizes_and_documented_disjointness() {
+    let sizes: Vec<usize> = ALL_SETS.iter().map(|s| plan(*s).len()).collect();
+    assert_eq!(sizes, [300, 180, 360, 120, 228, 300]);
+    let (train, held) = four_finger_split();
+    assert_eq!((train.len(), held.len()), (30, 13));
+    let train_set: BTreeSet<_> = train.iter().cloned().collect();
+    // configurations
+    assert_eq!(configs(SetName::Trainset), train_set);
+    assert_eq!(configs(SetName::Testset4), train_set);
+    assert_eq!(configs(SetName::Testset1), train_set);
+    let t0 = configs(SetName::Testset0);
+    let t2 = configs(SetName::Testset2);
+    assert_eq!(t0.len(), 13);
+    assert_eq!(t2.len(), 10);
+    assert!(t0.is_disjoint(&train_set) && t2.is_disjoint(&train_set));
+    assert!(t2.is_subset(&t0));
+    let t3 = configs(SetName::Testset3);
+    assert_eq!(t3, configurations(3).into_iter().collect());
+    assert!(
+        plan(SetName::Testset3)
+            .iter()
+            .all(|p| p.configuration.fingers() == 3)
+    );
+    // motions and materials
+    let train_plan = plan(SetName::Trainset);
+    let train_combos: BTreeSet<_> = train_plan.iter().map(|p| (p.family, p.material)).collect();
+    assert_eq!(train_combos.len(), 9);
+    assert!(
+        train_plan
+            .iter()
+            .all(|p| TRAIN_FAMILIES.contains(&p.family))
+    );
+    assert_eq!(
+        train_plan
+            .iter()
+            .map(|p| p.material)
+            .collect::<BTreeSet<_>>()
+            .len(),
+        4
+    );
+    for p in plan(SetName::Testset0) {
+        if p.family == TESTSET0_FAMILY {
+            assert!(!TRAIN_FAMILIES.contains(&p.family));
+        } else {
+            assert!(
+                !train_combos.contains(&(p.family, p.material)),
+                "{p:?} is a training combination"
+            );
+        }
+    }
+    assert_eq!(
+        plan(SetName::Testset0)
+            .iter()
+            .filter(|p| p.family == TESTSET0_FAMILY)
+            .count(),
+        90
+    );
+    let t1 = plan(SetName::Testset1);
+    assert!(t1.iter().all(|p| UNSEEN_FAMILIES.contains(&p.family)));
+    assert_eq!(
+        t1.iter()
+            .map(|p| (p.family, p.material))
+            .collect::<BTreeSet<_>>()
+            .len(),
+        12
+    );
+    for set in [SetName::Testset2, SetName::Testset3, SetName::Testset4] {
+        assert!(
+            plan(set)
+                .iter()
+                .all(|p| train_combos.contains(&(p.family, p.material))),
+            "{set:?}"
+        );
+    }
+    // every trajectory has its own stream
+    let streams: BTreeSet<u64> = ALL_SETS
+        .iter()
+        .flat_map(|s| plan(*s))
+        .map(|p| p.stream)
+        .collect();
+    assert_eq!(streams.len(), 1488);
+}
+
+fn short_config(seed: u64) -> SuiteConfig {
+    SuiteConfig {
+        seed,
+        timing: Timing {
+            frames: 20,
+            substeps: 4,
+        },
+        ..SuiteConfig::default()
+    }
+}
+
+#[test]
+fn data_layout_edges_masks_actions() {
+    let cfg = short_config(3);
+    let ds = generate_set(&cfg, SetName::Testset2, &|_| {}).unwrap();
+    let d = ds.dims();
+    assert_eq!(
+        (d.samples, d.frames, d.nodes, d.state_dims, d.action_dims),
+        (120, 20, 12, 3, 4)
+    );
+    for s in 0..d.samples {
+        assert_eq!(ds.edge_count(s), Some(16));
+        let e = ds.sample_edges(s).unwrap();
+        // finger 1: tip 3 – middle 4 – base 5, both directions, nothing else
+        assert_eq!(
+            (
+                e[3 * 12 + 4],
+                e[4 * 12 + 3],
+                e[4 * 12 + 5],
+                e[5 * 12 + 4],
+                e[3 * 12 + 5]
+            ),
+            (1, 1, 1, 1, 0)
+        );
+        assert_eq!(ds.present_nodes(s), 12);
+        // the base hangs below the palm on the slot circle; the tip is ~60 mm lower at rest
+        let base = ds.state_at(s, 0, 2);
+        let tip = ds.state_at(s, 0, 0);
+        let r = (base[0].powi(2) + base[2].powi(2)).sqrt();
+        assert!(
+            (r - 32.0).abs() < 1.0 && (base[1] + 29.0).abs() < 1.0,
+            "{base:?}"
+        );
+        assert!((base[1] - tip[1] - 60.0).abs() < 1.0, "{tip:?}");
+        assert_eq!(ds.action_at(s, 0), &[0.0; 4]);
+        assert!(ds.meta()[s].configuration.starts_with("4f-"));
+    }
+    let t3 = generate_set(&cfg, SetName::Testset3, &|_| {}).unwrap();
+    for s in 0..t3.samples() {
+        assert_eq!(t3.present_nodes(s), 9);
+        assert_eq!(t3.edge_count(s), Some(12));
+        assert!(!t3.sample_mask(s)[9..].iter().any(|m| *m));
+        for t in 0..20 {
+            assert_eq!(t3.action_at(s, t)[3], 0.0);
+            assert_eq!(t3.state_at(s, t, 10), &[0.0; 3]);
+        }
+    }
+}
+
+#[test]
+fn noise_and_shuffling() {
+    let cfg = short_config(5);
+    let t1 = generate_set(&cfg, SetName::Testset1, &|_| {}).unwrap();
+    let clean = generate_set(
+        &SuiteConfig {
+            noise_std_mm: 0.0,
+            ..cfg.clone()
+        },
+        SetName::Testset1,
+        &|_| {},
+    )
+    .unwrap();
+    let diffs: Vec<f64> = t1
+        .state()
+        .iter()
+        .zip(clean.state())
+        .map(|(a, b)| (a - b) as f64)
+        .collect();
+    let std = (diffs.iter().map(|x| x * x).sum::<f64>() / diffs.len() as f64).sqrt();
+    assert!((std - 0.2).abs() < 0.01, "noise std {std}");
+    assert_eq!(t1.actions(), clean.actions());
+
+    let t4 = generate_set(&cfg, SetName::Testset4, &|_| {}).unwrap();
+    let mut moved = 0;
+    for s in 0..t4.samples() {
+        assert_eq!(t4.edge_count(s), Some(16));
+        let order: Vec<usize> = t4.meta()[s].extra["node_order"]
+            .split(',')
+            .map(|x| x.parse().unwrap())
+            .collect();
+        if order != (0..12).collect::<Vec<_>>() {
+            moved += 1;
+        }
+        // the edges still join the points of one finger: old tip(3f)–middle(3f+1)–base(3f+2)
+        let e = t4.sample_edges(s).unwrap();
+        for i in 0..12 {
+            for j in 0..12 {
+                let (a, b) = (order[i], order[j]);
+                let chain = a / 3 == b / 3 && a.abs_diff(b) == 1;
+                assert_eq!(e[i * 12 + j] == 1, chain);
+            }
+        }
+    }
+    assert!(moved > 290);
+}
+
+#[test]
+fn bit_identical_for_one_and_two_threads_and_seed_dependent() {
+    let cfg = short_config(11);
+    let run = |threads: usize, cfg: &SuiteConfig| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            [SetName::Testset0, SetName::Testset4]
+                .iter()
+                .map(|s| generate_set(cfg, *s, &|_| {}).unwrap())
+                .collect::<Vec<_>>()
+        })
+    };
+    let one = run(1, &cfg);
+    let two = run(2, &cfg);
+    for (a, b) in one.iter().zip(&two) {
+        let bits =
+            |d: &smg_data::Dataset| d.state().iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        assert_eq!(bits(a), bits(b));
+        assert_eq!(a, b);
+    }
+    let other = run(2, &short_config(12));
+    assert_ne!(one[0].state(), other[0].state());
+}
