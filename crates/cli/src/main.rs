@@ -6,6 +6,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 mod data;
+mod simulate;
 
 use std::process::ExitCode;
 
@@ -26,12 +27,15 @@ enum Command {
     /// Data sets: import/export NumPy files, inspect, generate the NRI springs benchmark.
     #[command(subcommand)]
     Data(data::DataCommand),
+    /// Simulate the soft hand: the thesis' six data sets, one custom hand, or an SVG plot.
+    Simulate(simulate::SimulateArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Data(cmd) => data::run(cmd),
+        Command::Simulate(args) => simulate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

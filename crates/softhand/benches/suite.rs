@@ -13,7 +13,7 @@ fn bench_suite(c: &mut Criterion) {
     let cfg = SuiteConfig::default();
     let mut g = c.benchmark_group("softhand");
     g.sample_size(10)
-        .measurement_time(Duration::from_secs(60))
+        .measurement_time(Duration::from_secs(70))
         .warm_up_time(Duration::from_secs(1));
     g.bench_function("thesis_suite_all_six_sets", |b| {
         b.iter(|| {

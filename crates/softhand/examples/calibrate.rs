@@ -1,85 +1,78 @@
-//! Prints the geometry/motion statistics that the reference figures of the thesis' SOFA data
-//! describe (base motion, spacing, tip excursion, speed), for the default finger and motions.
+//! Computes, on our Testset 2 (120 samples × 100 frames), the figures that
+//! `shared/reference/softhand.md` measured on the thesis' SOFA Testset 2, for comparison.
 //!
 //! `cargo run -p smg-softhand --release --example calibrate`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use smg_softhand::{
-    ALL_FAMILIES, FingerGeometry, FingerParams, Material, MotionSpec, PreparedFinger, Timing,
-};
+use smg_softhand::suite::{SetName, SuiteConfig, generate_set};
+
+fn stats(v: &[f64]) -> (f64, f64, f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(*x), b.max(*x)));
+    (mean, std, lo, hi)
+}
 
 fn main() {
-    let spec = MotionSpec::default();
-    let timing = Timing::default();
-    for e in [50.0, 150.0, 300.0, 500.0, 1000.0] {
-        let params = FingerParams {
-            material: Material::new(e, 0.45),
-            ..FingerParams::default()
-        };
-        let finger = PreparedFinger::new(&FingerGeometry::thesis(), params).unwrap();
-        let (mut base_sq, mut base_n) = (0.0, 0.0);
-        let (mut rad_sum, mut rad_max, mut rad_n) = (0.0, f64::MIN, 0.0);
-        let (mut sp_sum, mut sp_tip, mut sp_max, mut sp_n) = (0.0, 0.0, 0.0f64, 0.0);
-        let (mut chord_min, mut chord_max) = (f64::MAX, f64::MIN);
-        let mut tmax = 0.0f64;
-        let mut tspan = 0.0;
-        let mut fallbacks = 0;
-        for (k, fam) in ALL_FAMILIES.into_iter().enumerate() {
-            for rep in 0..4 {
-                let mut rng = ChaCha8Rng::seed_from_u64((k * 10 + rep) as u64);
-                let (_, cmd) = spec.command(fam, timing.frames, &mut rng);
-                let tr = finger.simulate(&cmd, timing).unwrap();
-                let b0 = tr.points[0][2];
-                let (mut lo, mut hi) = (f64::MAX, f64::MIN);
-                for t in 0..timing.frames {
-                    let p = tr.points[t];
-                    base_sq += (p[2][0] - b0[0]).powi(2) + (p[2][1] - b0[1]).powi(2);
-                    base_n += 1.0;
-                    let rad = p[0][1] - p[2][1];
-                    rad_sum += rad;
-                    rad_n += 1.0;
-                    rad_max = rad_max.max(rad);
-                    lo = lo.min(p[0][1]);
-                    hi = hi.max(p[0][1]);
-                    let chord = ((p[0][0] - p[2][0]).powi(2) + (p[0][1] - p[2][1]).powi(2)).sqrt();
-                    chord_min = chord_min.min(chord);
-                    chord_max = chord_max.max(chord);
-                    if t > 0 {
-                        let q = tr.points[t - 1];
-                        for j in 0..3 {
-                            let s =
-                                ((p[j][0] - q[j][0]).powi(2) + (p[j][1] - q[j][1]).powi(2)).sqrt();
-                            sp_sum += s;
-                            sp_n += 1.0;
-                            sp_max = sp_max.max(s);
-                            if j == 0 {
-                                sp_tip += s;
-                            }
-                        }
+    let ds = generate_set(&SuiteConfig::default(), SetName::Testset2, &|_| {}).unwrap();
+    let d = ds.dims();
+    let p = |s: usize, t: usize, n: usize| {
+        let v = ds.state_at(s, t, n);
+        [v[0] as f64, v[1] as f64, v[2] as f64]
+    };
+    let rad = |q: [f64; 3]| (q[0] * q[0] + q[2] * q[2]).sqrt();
+    let dist = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let (mut radius, mut base_y, mut base_dev, mut spacing, mut chord, mut tip_rad, mut speed, mut tip_speed) =
+        (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut span_h, mut span_v, mut out_of_plane) = (vec![], vec![], vec![]);
+    for s in 0..d.samples {
+        for f in 0..4 {
+            let (ti, mi, bi) = (3 * f, 3 * f + 1, 3 * f + 2);
+            let mean_base: Vec<f64> =
+                (0..3).map(|k| (0..d.frames).map(|t| p(s, t, bi)[k]).sum::<f64>() / d.frames as f64).collect();
+            let (mut h_lo, mut h_hi, mut v_lo, mut v_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+            for t in 0..d.frames {
+                let (tp, mp, bp) = (p(s, t, ti), p(s, t, mi), p(s, t, bi));
+                radius.push(rad(bp));
+                base_y.push(bp[1]);
+                base_dev.push(dist(bp, [mean_base[0], mean_base[1], mean_base[2]]));
+                spacing.push(dist(tp, mp));
+                spacing.push(dist(mp, bp));
+                chord.push(dist(tp, bp));
+                tip_rad.push(rad(tp) - rad(bp));
+                // out-of-plane offset of the tip from the base's radial plane
+                let (c, sn) = (bp[0] / rad(bp), bp[2] / rad(bp));
+                out_of_plane.push(-sn * tp[0] + c * tp[2]);
+                h_lo = h_lo.min(rad(tp));
+                h_hi = h_hi.max(rad(tp));
+                v_lo = v_lo.min(tp[1]);
+                v_hi = v_hi.max(tp[1]);
+                if t > 0 {
+                    for n in [ti, mi, bi] {
+                        speed.push(dist(p(s, t, n), p(s, t - 1, n)));
                     }
-                    tmax = tmax.max(tr.tension[t]);
+                    tip_speed.push(dist(tp, p(s, t - 1, ti)));
                 }
-                tspan += hi - lo;
             }
-            let _ = &mut fallbacks;
-            if e == 500.0 {
-                println!("  after {:12}: max speed so far {sp_max:.2}", fam.name());
-            }
+            span_h.push(h_hi - h_lo);
+            span_v.push(v_hi - v_lo);
         }
-        println!(
-            "E={e:6.0} kPa: base rms {:.2} mm | tip radial mean {:+.1} max {:+.1} mm | chord {:.1}–{:.1} | speed mean {:.2} tip {:.2} max {:.2} mm/frame | tip span {:.1} mm | T max {:.0} mN",
-            (base_sq / base_n).sqrt(),
-            rad_sum / rad_n,
-            rad_max,
-            chord_min,
-            chord_max,
-            sp_sum / sp_n,
-            sp_tip / (sp_n / 3.0),
-            sp_max,
-            tspan / 24.0,
-            tmax
-        );
     }
+    let show = |name: &str, v: &[f64]| {
+        let (m, sd, lo, hi) = stats(v);
+        println!("| {name} | {m:.2} | {sd:.2} | {lo:.2} | {hi:.2} |");
+    };
+    println!("| Testset 2 figure (mm) | mean | std | min | max |\n|---|---|---|---|---|");
+    show("base radius", &radius);
+    show("base y", &base_y);
+    show("base distance from its mean", &base_dev);
+    show("spacing of consecutive points", &spacing);
+    show("base-to-tip chord", &chord);
+    show("tip radial offset from base (+ = outward)", &tip_rad);
+    show("tip out-of-plane offset", &out_of_plane);
+    show("speed per frame, all points", &speed);
+    show("speed per frame, tip", &tip_speed);
+    show("tip radial span per sample", &span_h);
+    show("tip vertical span per sample", &span_v);
 }

@@ -38,6 +38,7 @@ pub struct Segment {
 
 /// Finger geometry: segments from the clamped base to the tip, sampled points, cable offset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct FingerGeometry {
     /// Segments from the base (arc length 0, clamped) to the tip.
     pub segments: Vec<Segment>,
@@ -46,6 +47,12 @@ pub struct FingerGeometry {
     pub sampled_arc: [f64; 3],
     /// Cable guide offset from the beam axis (mm).
     pub cable_offset: f64,
+}
+
+impl Default for FingerGeometry {
+    fn default() -> Self {
+        Self::thesis()
+    }
 }
 
 impl FingerGeometry {
@@ -168,6 +175,7 @@ impl FingerGeometry {
 
 /// Physical and numerical parameters of a finger simulation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct FingerParams {
     /// Material.
     pub material: Material,

@@ -12,6 +12,7 @@ pub const SILICONE_DENSITY: f64 = 1.07e-6;
 
 /// Isotropic linear elastic material.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Material {
     /// Young's modulus E in kPa.
     pub young_kpa: f64,
@@ -19,6 +20,13 @@ pub struct Material {
     pub poisson: f64,
     /// Density in kg/mm³.
     pub density: f64,
+}
+
+impl Default for Material {
+    /// E = 500 kPa, ν = 0.45, silicone density.
+    fn default() -> Self {
+        Self::new(500.0, 0.45)
+    }
 }
 
 impl Material {

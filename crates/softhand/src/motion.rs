@@ -116,6 +116,7 @@ pub struct WaveParams {
 
 /// Ranges of the randomised motion parameters and the δ mapping.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct MotionSpec {
     /// Smallest cable displacement δ_min (mm).
     pub delta_min: f64,

@@ -125,6 +125,7 @@ pub const TESTSET0_FAMILY: MotionFamily = MotionFamily::SinSinSin;
 
 /// Settings of the suite (defaults = the documented thesis suite).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SuiteConfig {
     /// Global seed.
     pub seed: u64,
@@ -268,20 +269,41 @@ struct SampleOut {
 
 fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<SampleOut> {
     let material = cfg.materials[p.material];
+    let slots = p.configuration.slots();
+    let mut out = simulate_hand_sample(cfg, material, &slots, p.family, p.stream)?;
+    let meta = &mut out.meta;
+    meta.configuration = p.configuration.label();
+    meta.material = format!("M{}", p.material);
+    meta.extra.insert("set".into(), set.file_stem().to_string());
+    meta.extra.insert("index".into(), p.index.to_string());
+    Ok(out)
+}
+
+/// Simulates one hand (fingers on `slots`, in that node order) with motions drawn from the
+/// stream `(cfg.seed, TRAJECTORY, stream)`.
+fn simulate_hand_sample(
+    cfg: &SuiteConfig,
+    material: Material,
+    slots: &[usize],
+    family: MotionFamily,
+    stream: u64,
+) -> Result<SampleOut> {
+    if slots.is_empty() || slots.len() > MAX_FINGERS {
+        return Err(invalid("slots", "1 to 4 fingers", slots.len()));
+    }
     let params = FingerParams {
         material,
         ..cfg.params
     };
     let finger = PreparedFinger::new(&cfg.geometry, params)?;
-    let slots = p.configuration.slots();
     let frames = cfg.timing.frames;
     let n = MAX_FINGERS * POINTS_PER_FINGER;
     let mut state = vec![0.0f32; frames * n * 3];
     let mut actions = vec![0.0f32; frames * MAX_FINGERS];
-    let mut rng = rng_for(cfg.seed, TRAJECTORY, p.stream);
+    let mut rng = rng_for(cfg.seed, TRAJECTORY, stream);
     let mut amps = Vec::new();
     for (fi, slot) in slots.iter().enumerate() {
-        let (wave, cmd) = cfg.motion.command(p.family, frames, &mut rng);
+        let (wave, cmd) = cfg.motion.command(family, frames, &mut rng);
         amps.push(format!("{:.4}", wave.amplitude));
         let tr = finger.simulate(&cmd, cfg.timing)?;
         for t in 0..frames {
@@ -296,9 +318,9 @@ fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<Sa
         }
     }
     let mut meta = SampleMeta {
-        configuration: p.configuration.label(),
-        material: format!("M{}", p.material),
-        motion: p.family.name().to_string(),
+        configuration: Configuration::from_slots(slots)?.label(),
+        material: format!("E{}-nu{}", material.young_kpa, material.poisson),
+        motion: family.name().to_string(),
         seed: Some(cfg.seed),
         ..SampleMeta::default()
     };
@@ -308,9 +330,7 @@ fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<Sa
         .collect::<Vec<_>>()
         .join(",");
     for (k, v) in [
-        ("set", set.file_stem().to_string()),
-        ("index", p.index.to_string()),
-        ("stream", p.stream.to_string()),
+        ("stream", stream.to_string()),
         ("slots", slot_list),
         ("young_kpa", format!("{}", material.young_kpa)),
         ("poisson", format!("{}", material.poisson)),
@@ -358,6 +378,34 @@ pub fn generate_set(
             out
         })
         .collect::<Result<Vec<_>>>()?;
+    let ds = assemble(cfg, outs)?;
+    let s = ds.samples();
+    let n = MAX_FINGERS * POINTS_PER_FINGER;
+    match set {
+        SetName::Testset1 => {
+            let mut ds = ds
+                .add_noise(cfg.noise_std_mm, cfg.seed ^ NOISE_SEED)
+                .map_err(data_err)?;
+            let mut meta = ds.meta().to_vec();
+            for m in &mut meta {
+                m.extra
+                    .insert("noise_std_mm".into(), format!("{}", cfg.noise_std_mm));
+            }
+            ds.set_meta(meta).map_err(data_err)?;
+            Ok(ds)
+        }
+        SetName::Testset4 => {
+            let perms: Vec<Vec<usize>> = (0..s)
+                .map(|k| smg_data::node_permutation(n, cfg.seed ^ PERMUTE_SEED, k as u64))
+                .collect();
+            ds.permute_nodes_with(&perms).map_err(data_err)
+        }
+        _ => Ok(ds),
+    }
+}
+
+/// Assembles simulated samples into a data set (N = 12 nodes, absent fingers masked).
+fn assemble(cfg: &SuiteConfig, outs: Vec<SampleOut>) -> Result<Dataset> {
     let frames = cfg.timing.frames;
     let n = MAX_FINGERS * POINTS_PER_FINGER;
     let s = outs.len();
@@ -396,29 +444,93 @@ pub fn generate_set(
         }
         parts.meta.push(o.meta);
     }
-    let ds = Dataset::from_parts(parts).map_err(data_err)?;
-    match set {
-        SetName::Testset1 => {
-            let ds = ds
-                .add_noise(cfg.noise_std_mm, cfg.seed ^ NOISE_SEED)
-                .map_err(data_err)?;
-            let mut meta = ds.meta().to_vec();
-            for m in &mut meta {
-                m.extra
-                    .insert("noise_std_mm".into(), format!("{}", cfg.noise_std_mm));
-            }
-            let mut ds = ds;
-            ds.set_meta(meta).map_err(data_err)?;
-            Ok(ds)
+    Dataset::from_parts(parts).map_err(data_err)
+}
+
+/// One custom hand for `smg simulate --config FILE`: a JSON object whose missing fields take
+/// the defaults of the thesis suite.
+///
+/// ```
+/// let run: smg_softhand::suite::HandRun =
+///     serde_json::from_str(r#"{"slots": [0, 3, 6], "young_kpa": 400, "samples": 2}"#).unwrap();
+/// assert_eq!(run.slots, vec![0, 3, 6]);
+/// assert_eq!(run.poisson, 0.45);
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct HandRun {
+    /// Occupied slots 0..12, 1 to 4 fingers, in node order.
+    pub slots: Vec<usize>,
+    /// Young's modulus (kPa).
+    pub young_kpa: f64,
+    /// Poisson ratio.
+    pub poisson: f64,
+    /// Motion family name (`tri+tri`, `sincoscube`, `cos+tri`, `tri+sincos`, `tri+random`,
+    /// `sin+sin+sin`).
+    pub motion: String,
+    /// Number of trajectories (each with fresh random motion parameters).
+    pub samples: usize,
+    /// Everything else (seed, geometry, damping, timing, δ range, placement).
+    pub suite: SuiteConfig,
+}
+
+impl Default for HandRun {
+    fn default() -> Self {
+        Self {
+            slots: vec![0, 3, 6, 9],
+            young_kpa: 500.0,
+            poisson: 0.45,
+            motion: "tri+tri".into(),
+            samples: 1,
+            suite: SuiteConfig::default(),
         }
-        SetName::Testset4 => {
-            let perms: Vec<Vec<usize>> = (0..s)
-                .map(|k| smg_data::node_permutation(n, cfg.seed ^ PERMUTE_SEED, k as u64))
-                .collect();
-            ds.permute_nodes_with(&perms).map_err(data_err)
-        }
-        _ => Ok(ds),
     }
+}
+
+impl HandRun {
+    /// Reads a JSON file.
+    pub fn from_json_file(path: &Path) -> Result<Self> {
+        let io = |m: String| SoftHandError::Io {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| io(format!("invalid hand JSON: {e}")))
+    }
+
+    /// Simulates the hand `samples` times (trajectory streams 0..samples under `suite.seed`).
+    pub fn generate(&self, progress: &(dyn Fn(usize) + Sync)) -> Result<Dataset> {
+        let material = Material::new(self.young_kpa, self.poisson);
+        material.validate()?;
+        self.suite.motion.validate()?;
+        let family = MotionFamily::from_name(&self.motion)?;
+        Configuration::from_slots(&self.slots)?;
+        if self.samples == 0 {
+            return Err(invalid("samples", "at least 1", 0));
+        }
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let outs = (0..self.samples as u64)
+            .into_par_iter()
+            .map(|k| {
+                let out = simulate_hand_sample(&self.suite, material, &self.slots, family, k);
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                out
+            })
+            .collect::<Result<Vec<_>>>()?;
+        assemble(&self.suite, outs)
+    }
+}
+
+/// Generates only sample `index` of a set (a one-sample data set, bit-identical to that sample
+/// of [`generate_set`] except for Testset 1's noise and Testset 4's permutation, which depend
+/// on the position in the set and are applied here to position 0).
+pub fn generate_sample(cfg: &SuiteConfig, set: SetName, index: usize) -> Result<Dataset> {
+    cfg.motion.validate()?;
+    let plans = plan(set);
+    let p = plans
+        .get(index)
+        .ok_or_else(|| invalid("sample", &format!("an index below {}", plans.len()), index))?;
+    assemble(cfg, vec![simulate_sample(cfg, set, p)?])
 }
 
 /// Generates all six sets in order; `progress(set, done, total)` after each sample.

@@ -4,8 +4,8 @@
 use std::collections::BTreeSet;
 
 use smg_softhand::suite::{
-    ALL_SETS, SetName, SuiteConfig, TESTSET0_FAMILY, TRAIN_FAMILIES, UNSEEN_FAMILIES,
-    four_finger_split, generate_set, plan,
+    ALL_SETS, HandRun, SetName, SuiteConfig, TESTSET0_FAMILY, TRAIN_FAMILIES, UNSEEN_FAMILIES,
+    four_finger_split, generate_sample, generate_set, plan,
 };
 use smg_softhand::{Configuration, Timing, configurations};
 
@@ -228,4 +228,33 @@ fn bit_identical_for_one_and_two_threads_and_seed_dependent() {
     }
     let other = run(2, &short_config(12));
     assert_ne!(one[0].state(), other[0].state());
+    // a single sample regenerated alone is the same trajectory
+    let alone = generate_sample(&cfg, SetName::Testset0, 7).unwrap();
+    assert_eq!(alone.sample_state(0), one[0].sample_state(7));
+    assert_eq!(alone.sample_actions(0), one[0].sample_actions(7));
+    assert!(generate_sample(&cfg, SetName::Testset0, 180).is_err());
+}
+
+#[test]
+fn custom_hand_run() {
+    let run: HandRun = serde_json::from_str(
+        r#"{"slots": [2, 5, 9], "young_kpa": 250, "poisson": 0.49, "motion": "tri+random", "samples": 3,
+            "suite": {"seed": 4, "timing": {"frames": 15, "substeps": 4}}}"#,
+    )
+    .unwrap();
+    assert_eq!(run.suite.motion, SuiteConfig::default().motion);
+    let ds = run.generate(&|_| {}).unwrap();
+    assert_eq!(
+        (ds.samples(), ds.dims().frames, ds.dims().nodes),
+        (3, 15, 12)
+    );
+    assert_eq!(ds.present_nodes(0), 9);
+    assert_eq!(ds.meta()[0].motion, "tri+random");
+    assert_ne!(ds.sample_state(0), ds.sample_state(1));
+    let bad: HandRun = serde_json::from_str(r#"{"slots": [0, 0]}"#).unwrap();
+    assert!(bad.generate(&|_| {}).is_err());
+    let bad: HandRun = serde_json::from_str(r#"{"motion": "square"}"#).unwrap();
+    assert!(bad.generate(&|_| {}).is_err());
+    let bad: HandRun = serde_json::from_str(r#"{"poisson": 0.5}"#).unwrap();
+    assert!(bad.generate(&|_| {}).is_err());
 }

@@ -1,0 +1,259 @@
+//! `smg simulate …`: the beam-FE soft-hand simulator (crate `smg-softhand`).
+//!
+//! - `smg simulate --suite thesis --out DIR [--seed S] [--npy]`: the thesis' six data sets;
+//! - `smg simulate --config HAND.json --out FILE.smg`: one custom hand (see
+//!   `smg_softhand::suite::HandRun` for the JSON fields; missing fields take the suite defaults);
+//! - `smg simulate --plot --out FILE.svg [--input FILE.smg] [--sample K]`: an SVG of one
+//!   sample's points and trails (without `--input`, Trainset sample K is simulated).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use plotters::prelude::*;
+use smg_data::Dataset;
+use smg_softhand::suite::{
+    ALL_SETS, HandRun, SetName, SuiteConfig, WriteOptions, generate_sample, write_suite,
+};
+
+/// Which suite to generate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Suite {
+    /// The six data sets of the thesis (§5.1.3): Trainset and Testsets 0–4, 1,488 samples.
+    Thesis,
+}
+
+/// Options of `smg simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Generate a whole suite of data sets into the directory `--out`.
+    #[arg(long, value_enum, conflicts_with_all = ["config", "plot"])]
+    pub suite: Option<Suite>,
+    /// Simulate one custom hand described by this JSON file; writes the `.smg` file `--out`.
+    #[arg(long, conflicts_with = "plot")]
+    pub config: Option<PathBuf>,
+    /// Draw an SVG (`--out`) of one sample's points and their trails.
+    #[arg(long)]
+    pub plot: bool,
+    /// With `--plot`: the `.smg` data set to draw from (default: simulate a Trainset sample).
+    #[arg(long, requires = "plot")]
+    pub input: Option<PathBuf>,
+    /// With `--plot`: the sample index.
+    #[arg(long, default_value_t = 0)]
+    pub sample: usize,
+    /// Output directory (`--suite`), `.smg` file (`--config`) or `.svg` file (`--plot`).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Global seed (overrides the one of the configuration).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// With `--suite`: also export every set as NRI/SMG `.npy` files.
+    #[arg(long)]
+    pub npy: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `smg simulate`.
+pub fn run(a: SimulateArgs) -> Result<()> {
+    if a.suite.is_some() {
+        suite(&a)
+    } else if let Some(cfg) = &a.config {
+        custom(&a, cfg)
+    } else if a.plot {
+        plot(&a)
+    } else {
+        bail!("smg simulate: give one of --suite thesis, --config FILE or --plot")
+    }
+}
+
+fn bar(quiet: bool, len: u64) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    if let Ok(style) =
+        ProgressStyle::with_template("{msg:>9} [{bar:40}] {pos}/{len} trajectories ({eta})")
+    {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb
+}
+
+fn suite(a: &SimulateArgs) -> Result<()> {
+    let mut cfg = SuiteConfig::default();
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    println!(
+        "smg simulate --suite thesis: seed {}, {} frames × {} steps of {} ms, materials {}",
+        cfg.seed,
+        cfg.timing.frames,
+        cfg.timing.substeps,
+        cfg.params.dt * 1000.0,
+        cfg.materials
+            .iter()
+            .map(|m| format!("(E {} kPa, ν {})", m.young_kpa, m.poisson))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    let total: usize = ALL_SETS.iter().map(|s| s.samples()).sum();
+    let pb = bar(a.quiet, total as u64);
+    let start = Instant::now();
+    let written = write_suite(&cfg, &a.out, WriteOptions { npy: a.npy }, &|set, _, _| {
+        pb.set_message(set.file_stem());
+        pb.inc(1);
+    })
+    .with_context(|| format!("generating the thesis suite into {}", a.out.display()))?;
+    pb.finish_and_clear();
+    println!(
+        "simulated {total} trajectories in {:.2} s; the full configuration is in {}",
+        start.elapsed().as_secs_f64(),
+        a.out.join("suite.json").display()
+    );
+    for p in written {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn custom(a: &SimulateArgs, path: &std::path::Path) -> Result<()> {
+    let mut run = HandRun::from_json_file(path)?;
+    if let Some(s) = a.seed {
+        run.suite.seed = s;
+    }
+    println!(
+        "smg simulate --config {}: slots {:?}, E {} kPa, ν {}, motion {}, {} samples, seed {}",
+        path.display(),
+        run.slots,
+        run.young_kpa,
+        run.poisson,
+        run.motion,
+        run.samples,
+        run.suite.seed
+    );
+    let pb = bar(a.quiet, run.samples as u64);
+    pb.set_message("hand");
+    let ds = run.generate(&|_| pb.inc(1))?;
+    pb.finish_and_clear();
+    ds.save(&a.out)
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn plot(a: &SimulateArgs) -> Result<()> {
+    let (ds, k) = match &a.input {
+        Some(p) => (
+            Dataset::load(p).with_context(|| format!("reading {}", p.display()))?,
+            a.sample,
+        ),
+        None => {
+            let mut cfg = SuiteConfig::default();
+            if let Some(s) = a.seed {
+                cfg.seed = s;
+            }
+            (generate_sample(&cfg, SetName::Trainset, a.sample)?, 0)
+        }
+    };
+    if k >= ds.samples() {
+        bail!(
+            "--sample {k} is out of range: the data set has {} samples",
+            ds.samples()
+        );
+    }
+    if ds.dims().state_dims < 3 {
+        bail!(
+            "--plot needs 3-D positions, the data set has {} state dims",
+            ds.dims().state_dims
+        );
+    }
+    draw(&ds, k, &a.out).with_context(|| format!("drawing {}", a.out.display()))?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// Front view (x, y) and top view (x, z) of sample `k`: trails of every present node, its
+/// last position, and the ground-truth edges at the last frame.
+fn draw(ds: &Dataset, k: usize, out: &std::path::Path) -> Result<()> {
+    let d = ds.dims();
+    let mask = ds.sample_mask(k).to_vec();
+    let present: Vec<usize> = (0..d.nodes).filter(|&n| mask[n]).collect();
+    if present.is_empty() {
+        bail!("sample {k} has no present nodes");
+    }
+    let pos = |t: usize, n: usize| {
+        let p = ds.state_at(k, t, n);
+        (p[0] as f64, p[1] as f64, p[2] as f64)
+    };
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for t in 0..d.frames {
+        for &n in &present {
+            let p = pos(t, n);
+            for (i, v) in [p.0, p.1, p.2].into_iter().enumerate() {
+                lo[i] = lo[i].min(v);
+                hi[i] = hi[i].max(v);
+            }
+        }
+    }
+    let pad = 5.0;
+    let meta = &ds.meta()[k];
+    let title = format!(
+        "{} · {} · {} (sample {k}, {} frames)",
+        meta.configuration, meta.material, meta.motion, d.frames
+    );
+    let root = SVGBackend::new(out, (1200, 620)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(&title, ("sans-serif", 20))?;
+    let panels = root.split_evenly((1, 2));
+    let views = [
+        ("front view", 1usize, "y (mm)"),
+        ("top view", 2usize, "z (mm)"),
+    ];
+    let colours = [RED, BLUE, GREEN, MAGENTA, CYAN, BLACK];
+    let last = d.frames - 1;
+    let edges = ds.sample_edges(k).map(|e| e.to_vec());
+    for (panel, (name, axis, label)) in panels.iter().zip(views) {
+        let coord = |p: (f64, f64, f64)| if axis == 1 { (p.0, p.1) } else { (p.0, p.2) };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(name, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(lo[0] - pad..hi[0] + pad, lo[axis] - pad..hi[axis] + pad)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (mm)")
+            .y_desc(label)
+            .draw()?;
+        if let Some(e) = &edges {
+            for &i in &present {
+                for &j in &present {
+                    if i < j && (e[i * d.nodes + j] != 0 || e[j * d.nodes + i] != 0) {
+                        chart.draw_series(LineSeries::new(
+                            [coord(pos(last, i)), coord(pos(last, j))],
+                            BLACK.stroke_width(2),
+                        ))?;
+                    }
+                }
+            }
+        }
+        for &n in &present {
+            let colour = colours[(n / 3) % colours.len()];
+            chart.draw_series(LineSeries::new(
+                (0..d.frames).map(|t| coord(pos(t, n))),
+                colour.mix(0.6),
+            ))?;
+            chart.draw_series(std::iter::once(Circle::new(
+                coord(pos(last, n)),
+                4,
+                colour.filled(),
+            )))?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
