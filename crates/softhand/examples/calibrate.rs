@@ -10,7 +10,9 @@ fn stats(v: &[f64]) -> (f64, f64, f64, f64) {
     let n = v.len() as f64;
     let mean = v.iter().sum::<f64>() / n;
     let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(*x), b.max(*x)));
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(*x), b.max(*x)));
     (mean, std, lo, hi)
 }
 
@@ -22,15 +24,35 @@ fn main() {
         [v[0] as f64, v[1] as f64, v[2] as f64]
     };
     let rad = |q: [f64; 3]| (q[0] * q[0] + q[2] * q[2]).sqrt();
-    let dist = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    let (mut radius, mut base_y, mut base_dev, mut spacing, mut chord, mut tip_rad, mut speed, mut tip_speed) =
-        (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    let dist = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let (
+        mut radius,
+        mut base_y,
+        mut base_dev,
+        mut spacing,
+        mut chord,
+        mut tip_rad,
+        mut speed,
+        mut tip_speed,
+    ) = (
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+    );
     let (mut span_h, mut span_v, mut out_of_plane) = (vec![], vec![], vec![]);
     for s in 0..d.samples {
         for f in 0..4 {
             let (ti, mi, bi) = (3 * f, 3 * f + 1, 3 * f + 2);
-            let mean_base: Vec<f64> =
-                (0..3).map(|k| (0..d.frames).map(|t| p(s, t, bi)[k]).sum::<f64>() / d.frames as f64).collect();
+            let mean_base: Vec<f64> = (0..3)
+                .map(|k| (0..d.frames).map(|t| p(s, t, bi)[k]).sum::<f64>() / d.frames as f64)
+                .collect();
             let (mut h_lo, mut h_hi, mut v_lo, mut v_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
             for t in 0..d.frames {
                 let (tp, mp, bp) = (p(s, t, ti), p(s, t, mi), p(s, t, bi));

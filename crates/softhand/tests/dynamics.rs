@@ -264,31 +264,38 @@ fn monotonicity_and_signs() {
 
 #[test]
 fn step_response_lags_and_overshoots() {
-    let p = FingerParams {
-        damping_stiffness: 0.005,
-        ..thesis_params(500.0, 0.45)
-    };
-    let finger = PreparedFinger::new(&FingerGeometry::thesis(), p).unwrap();
-    // a 6 mm step, rate-limited over one frame, held for 2 s
-    let mut cmd = vec![6.0; 100];
-    cmd[0] = 0.0;
-    let tr = finger.simulate(&cmd, Timing::default()).unwrap();
-    let y: Vec<f64> = tr.points.iter().map(|p| p[0][1]).collect();
-    let y0 = y[0];
-    let final_y = y[99];
-    let peak = y.iter().cloned().fold(f64::MIN, f64::max);
-    let overshoot = (peak - final_y) / (final_y - y0);
-    let settle = (0..100)
-        .rev()
-        .find(|&t| ((y[t] - final_y) / (final_y - y0)).abs() > 0.05)
-        .unwrap_or(0);
-    println!(
-        "6 mm step, β_R = 5 ms: overshoot {:.0} %, within 5 % after frame {settle} ({:.2} s)",
-        100.0 * overshoot,
-        settle as f64 * 0.02
-    );
-    assert!(overshoot > 0.05, "{overshoot}");
-    assert!((y[98] - y[99]).abs() < 0.05 * (final_y - y0));
+    for beta in [0.005, 0.01] {
+        let p = FingerParams {
+            damping_stiffness: beta,
+            ..thesis_params(500.0, 0.45)
+        };
+        let finger = PreparedFinger::new(&FingerGeometry::thesis(), p).unwrap();
+        // a 6 mm step, rate-limited over one frame, held for 2 s
+        let mut cmd = vec![6.0; 100];
+        cmd[0] = 0.0;
+        let tr = finger.simulate(&cmd, Timing::default()).unwrap();
+        let y: Vec<f64> = tr.points.iter().map(|p| p[0][1]).collect();
+        let y0 = y[0];
+        let final_y = y[99];
+        let peak = y.iter().cloned().fold(f64::MIN, f64::max);
+        let overshoot = (peak - final_y) / (final_y - y0);
+        let settle = (0..100)
+            .rev()
+            .find(|&t| ((y[t] - final_y) / (final_y - y0)).abs() > 0.05)
+            .unwrap_or(0);
+        // the tip lags the command: after one frame it has covered only part of its travel
+        let lag = (y[2] - y0) / (final_y - y0);
+        println!(
+            "6 mm step, β_R = {} ms: {:.0} % of the travel after one frame, overshoot {:.0} %, within 5 % after frame {settle} ({:.2} s)",
+            beta * 1000.0,
+            100.0 * lag,
+            100.0 * overshoot,
+            settle as f64 * 0.02
+        );
+        assert!(overshoot > 0.05, "{overshoot}");
+        assert!(lag < 0.9, "{lag}");
+        assert!((y[98] - y[99]).abs() < 0.05 * (final_y - y0));
+    }
 }
 
 #[test]
