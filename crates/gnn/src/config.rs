@@ -1,0 +1,161 @@
+//! Model configuration.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::GnnError;
+
+/// Which decoder predicts the dynamics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DecoderKind {
+    /// NRI's Markovian MLP decoder (`nri-mlp`).
+    Mlp,
+    /// NRI's GRU decoder with message-gated updates and burn-in (`nri-rnn`).
+    Rnn,
+}
+
+/// How the RNN decoder normalises aggregated messages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AggNorm {
+    /// As the NRI reference: divide by the node feature dimension `D = Ds + F`.
+    FeatureDim,
+    /// As dNRI: divide by the number of possible senders `N − 1`.
+    NMinus1,
+}
+
+/// Where the decoder's graph comes from, and what trains the encoder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Supervision {
+    /// The VAE: the decoder runs on Gumbel-softmax samples of the encoder's edge
+    /// distribution; loss = Gaussian NLL + KL to the prior.
+    Unsupervised,
+    /// The decoder runs on the ground-truth graph and the encoder is trained with
+    /// cross-entropy on the ground-truth edges (loss = NLL + CE), as the thesis' supervised SMG.
+    Supervised,
+    /// Only the encoder, trained with cross-entropy on ground-truth edges (the thesis'
+    /// supervised encoder). The model has no decoder: it infers graphs but does not predict.
+    EncoderOnly,
+}
+
+/// The complete configuration of an NRI model. Defaults follow the thesis' SMG settings
+/// where they exist (hidden 256, τ 0.5, σ² 5e−5, K 2) — the MLP decoder hidden size of the
+/// thesis code was 400; we default to 256 as the NRI reference.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NriConfig {
+    /// Edge types K (≥ 2).
+    pub edge_types: usize,
+    /// Encoder hidden size.
+    pub encoder_hidden: usize,
+    /// Decoder hidden size (message and output MLPs; GRU state for the RNN decoder).
+    pub decoder_hidden: usize,
+    /// The decoder.
+    pub decoder: DecoderKind,
+    /// Use the encoder's factor-graph path (edge → node → edge).
+    pub factor: bool,
+    /// Edge type 0 sends no messages ("no edge").
+    pub skip_first: bool,
+    /// Gumbel-softmax temperature τ.
+    pub tau: f64,
+    /// Hard (straight-through one-hot) samples in training; evaluation always uses the
+    /// argmax (hard) graph.
+    pub hard: bool,
+    /// Output variance σ² of the Gaussian likelihood.
+    pub variance: f64,
+    /// Prior edge-type probabilities for the KL term (`None` = uniform).
+    pub prior: Option<Vec<f64>>,
+    /// Dropout of encoder and decoder.
+    pub dropout: f64,
+    /// What trains what.
+    pub supervision: Supervision,
+    /// RNN message normalisation.
+    pub agg_norm: AggNorm,
+    /// Seed of the parameter initialisation.
+    pub init_seed: u64,
+}
+
+impl Default for NriConfig {
+    fn default() -> Self {
+        Self {
+            edge_types: 2,
+            encoder_hidden: 256,
+            decoder_hidden: 256,
+            decoder: DecoderKind::Rnn,
+            factor: true,
+            skip_first: false,
+            tau: 0.5,
+            hard: false,
+            variance: 5e-5,
+            prior: None,
+            dropout: 0.0,
+            supervision: Supervision::Unsupervised,
+            agg_norm: AggNorm::FeatureDim,
+            init_seed: 0,
+        }
+    }
+}
+
+impl NriConfig {
+    /// Checks every field, naming the first invalid one.
+    pub fn validate(&self) -> Result<(), GnnError> {
+        let bad = |field: &'static str, value: String, expected: &'static str| {
+            Err(GnnError::Config {
+                field,
+                value,
+                expected,
+            })
+        };
+        if self.edge_types < 2 {
+            return bad("edge_types", self.edge_types.to_string(), "at least 2");
+        }
+        if self.encoder_hidden == 0 || self.decoder_hidden == 0 {
+            return bad(
+                "encoder_hidden/decoder_hidden",
+                format!("{}/{}", self.encoder_hidden, self.decoder_hidden),
+                "positive sizes",
+            );
+        }
+        if !(self.tau > 0.0 && self.tau.is_finite()) {
+            return bad("tau", self.tau.to_string(), "a positive temperature");
+        }
+        if !(self.variance > 0.0 && self.variance.is_finite()) {
+            return bad("variance", self.variance.to_string(), "a positive variance");
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return bad(
+                "dropout",
+                self.dropout.to_string(),
+                "a probability in [0, 1)",
+            );
+        }
+        if let Some(p) = &self.prior {
+            let sum: f64 = p.iter().sum();
+            if p.len() != self.edge_types
+                || p.iter().any(|&x| x.is_nan() || x <= 0.0)
+                || (sum - 1.0).abs() > 1e-6
+            {
+                return bad(
+                    "prior",
+                    format!("{p:?}"),
+                    "edge_types positive probabilities summing to 1",
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The model's report name: `nri-mlp` or `nri-rnn`.
+    pub fn name(&self) -> &'static str {
+        match self.decoder {
+            DecoderKind::Mlp => "nri-mlp",
+            DecoderKind::Rnn => "nri-rnn",
+        }
+    }
+
+    /// The edge types that send messages (`1..K` with `skip_first`, else `0..K`).
+    pub fn message_types(&self) -> std::ops::Range<usize> {
+        (self.skip_first as usize)..self.edge_types
+    }
+}

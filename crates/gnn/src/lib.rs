@@ -1,0 +1,128 @@
+//! # smg-gnn — the Sensorimotor Graph
+//!
+//! A faithful, action-conditioned implementation of Neural Relational Inference (Kipf et al.,
+//! 2018) as adapted by the SMG thesis: an MLP encoder infers a distribution over edge types for
+//! every directed pair of nodes, Gumbel-softmax samples (or the ground truth) give the graph,
+//! and an MLP (Markovian) or GRU decoder passes messages along it to predict every node's next
+//! state from its current state and the known actions.
+//!
+//! * Graph bookkeeping follows NRI and PyG: edge `(i, j)`, `i ≠ j`, in row-major order has
+//!   receiver `i` and sender `j` ([`EdgeIndex`]); absent nodes (masks) send and receive
+//!   nothing and are left out of BatchNorm statistics and the loss.
+//! * Node inputs are the state plus the `F` actions of the frame (`D = Ds + F`); decoders
+//!   predict the state only and re-attach the known action of the frame they step from.
+//! * Variants: unsupervised (NLL + KL), supervised (decoder on the ground-truth graph, encoder
+//!   trained with cross-entropy), encoder-only; `K ≥ 2` edge types; `skip_first`; factor graph
+//!   or not; reference or dNRI message normalisation.
+//! * [`Nri`] implements [`smg_data::ForwardModel`]; [`Nri::infer_graph`] returns edge-type
+//!   probabilities; [`fit`] trains on data sets through smg-nn's resumable training loop.
+//!
+//! ## Example
+//!
+//! ```
+//! use smg_gnn::{DecoderKind, Nri, NriConfig, NriDims};
+//!
+//! // The springs configuration of the NRI paper: 49 frames × 4 dims, hidden 256, K = 2.
+//! let cfg = NriConfig { decoder: DecoderKind::Mlp, ..NriConfig::default() };
+//! let dims = NriDims { state_dims: 4, action_dims: 0, encoder_frames: 49 };
+//! let model = Nri::new(cfg, dims)?;
+//! assert_eq!(model.encoder_params(), 710_146);
+//! # Ok::<(), smg_gnn::GnnError>(())
+//! ```
+
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
+mod config;
+mod error;
+mod graph;
+mod layers;
+mod model;
+mod train;
+
+pub use config::{AggNorm, DecoderKind, NriConfig, Supervision};
+pub use error::GnnError;
+pub use graph::{EdgeIndex, edge_endpoints, num_edges};
+pub use layers::{MlpDecoder, MlpEncoder, RnnDecoder};
+pub use model::{Decoder, EdgeProbs, Nri, NriDims};
+pub use train::{NriTrainConfig, fit};
+
+/// Turns undirected 0/1 ground-truth edges into the thesis' three edge types for `K = 3`:
+/// `0` no edge, `1` edge toward the tip, `2` edge toward the base. An edge (receiver `i`,
+/// sender `j`) points toward the tip when the receiver's coordinate `dim` at frame `frame` is
+/// lower than the sender's — for the soft hand, whose fingers hang along −y, `dim = 1`.
+///
+/// # Errors
+/// If the data set has no edges, `dim` or `frame` is out of range.
+pub fn directed_edge_types(
+    ds: &smg_data::Dataset,
+    dim: usize,
+    frame: usize,
+) -> Result<smg_data::Dataset, GnnError> {
+    let d = ds.dims();
+    if dim >= d.state_dims || frame >= d.frames {
+        return Err(GnnError::Data(format!(
+            "directed_edge_types: dim {dim} / frame {frame} out of range ({} dims, {} frames)",
+            d.state_dims, d.frames
+        )));
+    }
+    let edges = ds
+        .edges()
+        .ok_or_else(|| GnnError::Data("directed_edge_types: the data set has no edges".into()))?;
+    let n = d.nodes;
+    let mut out = edges.to_vec();
+    for s in 0..d.samples {
+        for i in 0..n {
+            for j in 0..n {
+                let k = s * n * n + i * n + j;
+                if edges[k] != 0 {
+                    let yi = ds.state_at(s, frame, i)[dim];
+                    let yj = ds.state_at(s, frame, j)[dim];
+                    out[k] = if yi < yj { 1 } else { 2 };
+                }
+            }
+        }
+    }
+    let mut parts = ds.clone().into_parts();
+    parts.edges = Some(out);
+    Ok(smg_data::Dataset::from_parts(parts)?)
+}
+
+/// Hooks for gradient checks of the whole model in `f64` (used by this crate's tests; stable
+/// enough for downstream checks of modified models).
+pub mod testing {
+    use smg_autodiff::Var;
+    use smg_data::{ForecastInput, StateTensor};
+    use smg_nn::{ParamStore, Session};
+
+    use crate::model::{Nri, Prepared};
+
+    /// A batch converted to `f64` tape inputs.
+    pub struct PreparedBatch(Prepared<f64>);
+
+    /// Converts `input` and its `target` for [`loss`].
+    ///
+    /// # Panics
+    /// If the input does not fit the model (tests construct valid inputs).
+    pub fn prepare(model: &Nri, input: &ForecastInput, target: &StateTensor) -> PreparedBatch {
+        match model.prepare::<f64>(input, Some(target)) {
+            Ok(p) => PreparedBatch(p),
+            Err(e) => panic!("smg-gnn testing::prepare: {e}"),
+        }
+    }
+
+    /// The model's training loss on `batch` with the parameters `p` (e.g. `model.store.cast()`).
+    ///
+    /// # Panics
+    /// If the loss cannot be formed (e.g. supervised without edges).
+    pub fn loss(
+        model: &Nri,
+        s: &mut Session<f64>,
+        p: &ParamStore<f64>,
+        batch: &PreparedBatch,
+    ) -> Var {
+        match model.loss(s, p, &batch.0) {
+            Ok(l) => l.total,
+            Err(e) => panic!("smg-gnn testing::loss: {e}"),
+        }
+    }
+}

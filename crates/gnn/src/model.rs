@@ -1,0 +1,839 @@
+//! The NRI model: construction, the forward pass with its losses, inference, files.
+
+use std::path::Path;
+
+use faer::Mat;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use smg_autodiff::{Scalar, Var};
+use smg_data::{ForecastInput, ForwardModel, ModelError, StateShape, StateTensor};
+use smg_nn::{Checkpoint, Mode, ParamStore, Session, architecture_hash, checkpoint};
+
+use crate::config::{AggNorm, DecoderKind, NriConfig, Supervision};
+use crate::error::GnnError;
+use crate::graph::{EdgeIndex, num_edges};
+use crate::layers::{MlpDecoder, MlpEncoder, RnnDecoder};
+
+/// The data dimensions a model is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NriDims {
+    /// Predicted state dimensions per node (3 for the soft hand, 4 for springs).
+    pub state_dims: usize,
+    /// Actions per frame (4 cable commands for the soft hand, 0 for springs); attached to
+    /// every node's input.
+    pub action_dims: usize,
+    /// Frames the encoder sees.
+    pub encoder_frames: usize,
+}
+
+impl NriDims {
+    /// Node input features `D = Ds + F`.
+    pub fn node_input(&self) -> usize {
+        self.state_dims + self.action_dims
+    }
+}
+
+/// The decoder of a model.
+#[derive(Clone, Debug)]
+pub enum Decoder {
+    /// Markovian MLP decoder.
+    Mlp(MlpDecoder),
+    /// GRU decoder.
+    Rnn(RnnDecoder),
+}
+
+/// An NRI model (the Sensorimotor Graph): its configuration, parameters and layers.
+#[derive(Clone, Debug)]
+pub struct Nri {
+    /// Configuration.
+    pub config: NriConfig,
+    /// Data dimensions.
+    pub dims: NriDims,
+    /// Parameters (`encoder.*`, `decoder.*`).
+    pub store: ParamStore<f32>,
+    /// The encoder.
+    pub encoder: MlpEncoder,
+    /// The decoder (`None` for [`Supervision::EncoderOnly`]).
+    pub decoder: Option<Decoder>,
+}
+
+/// Edge-type probabilities inferred for a batch.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EdgeProbs {
+    /// Batch items.
+    pub batch: usize,
+    /// Nodes per item.
+    pub nodes: usize,
+    /// Edge types K.
+    pub types: usize,
+    /// `[B, E, K]` row-major, edges in NRI order (edge `(i, j)`: receiver i, sender j).
+    pub probs: Vec<f32>,
+}
+
+impl EdgeProbs {
+    /// The most probable type of every edge, `[B, E]`.
+    pub fn argmax(&self) -> Vec<usize> {
+        self.probs
+            .chunks(self.types)
+            .map(|p| {
+                let mut best = 0;
+                for k in 1..p.len() {
+                    if p[k] > p[best] {
+                        best = k;
+                    }
+                }
+                best
+            })
+            .collect()
+    }
+}
+
+/// The batch in tape-ready form (features × node columns), shared by training and inference.
+pub(crate) struct Prepared<T: Scalar> {
+    pub graph: EdgeIndex,
+    /// Encoder input `T_enc·D × B·N` (frame-major, then state dims, then actions).
+    pub enc_x: Mat<T>,
+    /// Context frames, each `D × B·N` (state and that frame's action).
+    pub ctx: Vec<Mat<T>>,
+    /// Step actions, each `F × B·N`.
+    pub step_actions: Vec<Mat<T>>,
+    /// Targets of the predicted frames, each `Ds × B·N` (training only).
+    pub targets: Vec<Mat<T>>,
+    /// Ground-truth edge types per edge column (when given).
+    pub labels: Option<Vec<usize>>,
+}
+
+fn unsupported(model: &str, reason: String) -> ModelError {
+    ModelError::Unsupported {
+        model: model.to_string(),
+        reason,
+    }
+}
+
+impl Nri {
+    /// Builds a model with freshly initialised parameters (seeded by `config.init_seed`).
+    pub fn new(config: NriConfig, dims: NriDims) -> Result<Self, GnnError> {
+        config.validate()?;
+        if dims.state_dims == 0 || dims.encoder_frames == 0 {
+            return Err(GnnError::Config {
+                field: "dims",
+                value: format!("{dims:?}"),
+                expected: "at least one state dimension and one encoder frame",
+            });
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(config.init_seed);
+        let mut store = ParamStore::new();
+        let d = dims.node_input();
+        let encoder = MlpEncoder::new(
+            &mut store,
+            "encoder",
+            dims.encoder_frames * d,
+            config.encoder_hidden,
+            config.edge_types,
+            config.dropout,
+            config.factor,
+            &mut rng,
+        )?;
+        let decoder = match (config.supervision, config.decoder) {
+            (Supervision::EncoderOnly, _) => None,
+            (_, DecoderKind::Mlp) => Some(Decoder::Mlp(MlpDecoder::new(
+                &mut store,
+                "decoder",
+                d,
+                dims.state_dims,
+                config.decoder_hidden,
+                config.edge_types,
+                config.dropout,
+                &mut rng,
+            )?)),
+            (_, DecoderKind::Rnn) => Some(Decoder::Rnn(RnnDecoder::new(
+                &mut store,
+                "decoder",
+                d,
+                dims.state_dims,
+                config.decoder_hidden,
+                config.edge_types,
+                config.dropout,
+                &mut rng,
+            )?)),
+        };
+        Ok(Self {
+            config,
+            dims,
+            store,
+            encoder,
+            decoder,
+        })
+    }
+
+    /// Trainable scalars of the encoder.
+    pub fn encoder_params(&self) -> usize {
+        self.store.num_params_with_prefix("encoder.")
+    }
+
+    /// Trainable scalars of the decoder.
+    pub fn decoder_params(&self) -> usize {
+        self.store.num_params_with_prefix("decoder.")
+    }
+
+    /// The architecture hash used in checkpoint headers.
+    pub fn arch_hash(&self) -> u64 {
+        let desc = serde_json::to_string(&(&self.config, &self.dims)).unwrap_or_default();
+        architecture_hash(&desc, &self.store)
+    }
+
+    /// Checks that `input` fits this model (dimensions and encoder frames).
+    pub(crate) fn check_input(&self, input: &ForecastInput) -> Result<(), ModelError> {
+        input.validate()?;
+        let name = self.config.name();
+        if input.state_dims() != self.dims.state_dims {
+            return Err(unsupported(
+                name,
+                format!(
+                    "state has {} dims, model {}",
+                    input.state_dims(),
+                    self.dims.state_dims
+                ),
+            ));
+        }
+        if input.action_dims() != self.dims.action_dims {
+            return Err(unsupported(
+                name,
+                format!(
+                    "{} action dims, model {}",
+                    input.action_dims(),
+                    self.dims.action_dims
+                ),
+            ));
+        }
+        if input.nodes() < 2 {
+            return Err(unsupported(name, "a graph needs at least 2 nodes".into()));
+        }
+        let enc_frames = input
+            .encoder
+            .as_ref()
+            .map_or(input.context_len(), |e| e.state.shape.frames);
+        if enc_frames != self.dims.encoder_frames {
+            return Err(unsupported(
+                name,
+                format!(
+                    "the encoder window has {enc_frames} frames, the model was built for {}",
+                    self.dims.encoder_frames
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Converts a forecast input (and targets, for training) to tape-ready matrices.
+    pub(crate) fn prepare<T: Scalar>(
+        &self,
+        input: &ForecastInput,
+        target: Option<&StateTensor>,
+    ) -> Result<Prepared<T>, ModelError> {
+        self.check_input(input)?;
+        let (b, n) = (input.batch(), input.nodes());
+        let (ds, f) = (self.dims.state_dims, self.dims.action_dims);
+        let d = ds + f;
+        let graph = EdgeIndex::new(b, n, Some(&input.mask));
+        let cols = b * n;
+        let enc = input.encoder.as_ref().unwrap_or(&input.context);
+        let te = enc.state.shape.frames;
+        let present = |col: usize| input.mask[col];
+        let mut enc_x = Mat::<T>::zeros(te * d, cols);
+        for col in 0..cols {
+            if !present(col) {
+                continue;
+            }
+            let (bi, ni) = (col / n, col % n);
+            let c = enc_x.col_as_slice_mut(col);
+            for t in 0..te {
+                let st = enc.state.at(bi, t, ni);
+                let ac = enc.actions.at(bi, t);
+                for k in 0..ds {
+                    c[t * d + k] = T::from_f64(st[k] as f64);
+                }
+                for k in 0..f {
+                    c[t * d + ds + k] = T::from_f64(ac[k] as f64);
+                }
+            }
+        }
+        let frame = |block: &smg_data::FrameBlock, t: usize| {
+            let mut m = Mat::<T>::zeros(d, cols);
+            for col in 0..cols {
+                if !present(col) {
+                    continue;
+                }
+                let (bi, ni) = (col / n, col % n);
+                let st = block.state.at(bi, t, ni);
+                let ac = block.actions.at(bi, t);
+                let c = m.col_as_slice_mut(col);
+                for k in 0..ds {
+                    c[k] = T::from_f64(st[k] as f64);
+                }
+                for k in 0..f {
+                    c[ds + k] = T::from_f64(ac[k] as f64);
+                }
+            }
+            m
+        };
+        let ctx: Vec<Mat<T>> = (0..input.context_len())
+            .map(|t| frame(&input.context, t))
+            .collect();
+        let step_actions: Vec<Mat<T>> = (0..input.horizon())
+            .map(|h| {
+                let a = input.step_actions.at(0, 0).len();
+                debug_assert_eq!(a, f);
+                Mat::from_fn(f, cols, |k, col| {
+                    if present(col) {
+                        T::from_f64(input.step_actions.at(col / n, h)[k] as f64)
+                    } else {
+                        T::ZERO
+                    }
+                })
+            })
+            .collect();
+        let targets = match target {
+            None => Vec::new(),
+            Some(tg) => {
+                let expect = input.prediction_shape();
+                if tg.shape != expect {
+                    return Err(ModelError::Shape {
+                        field: "target",
+                        expected: format!("{expect:?}"),
+                        found: format!("{:?}", tg.shape),
+                    });
+                }
+                (0..input.horizon())
+                    .map(|h| {
+                        Mat::from_fn(ds, cols, |k, col| {
+                            if present(col) {
+                                T::from_f64(tg.at(col / n, h, col % n)[k] as f64)
+                            } else {
+                                T::ZERO
+                            }
+                        })
+                    })
+                    .collect()
+            }
+        };
+        let labels = match &input.edges {
+            None => None,
+            Some(e) => {
+                let ne = num_edges(n);
+                let mut l = Vec::with_capacity(b * ne);
+                for bi in 0..b {
+                    for k in 0..ne {
+                        let (i, j) = crate::graph::edge_endpoints(n, k);
+                        let t = e[bi * n * n + i * n + j] as usize;
+                        let t = if self.config.edge_types == 2 {
+                            (t != 0) as usize
+                        } else {
+                            t
+                        };
+                        if t >= self.config.edge_types {
+                            return Err(unsupported(
+                                self.config.name(),
+                                format!(
+                                    "ground-truth edge ({i}, {j}) of batch item {bi} has type {t}, the model has {} types",
+                                    self.config.edge_types
+                                ),
+                            ));
+                        }
+                        l.push(t);
+                    }
+                }
+                Some(l)
+            }
+        };
+        Ok(Prepared {
+            graph,
+            enc_x,
+            ctx,
+            step_actions,
+            targets,
+            labels,
+        })
+    }
+}
+
+/// Losses of one forward pass (values for logging; `total` is on the tape).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Losses {
+    pub total: Var,
+    pub nll: f64,
+    pub ce: f64,
+}
+
+/// A `1 × cols` row constant from a mask.
+fn mask_row<T: Scalar>(s: &mut Session<T>, m: &[bool]) -> Var {
+    s.tape
+        .constant_fn(1, m.len(), |_, j| if m[j] { T::ONE } else { T::ZERO })
+}
+
+/// One-hot `K × E` constant of labels.
+fn one_hot<T: Scalar>(s: &mut Session<T>, labels: &[usize], k: usize) -> Var {
+    s.tape.constant_fn(k, labels.len(), |i, j| {
+        if labels[j] == i { T::ONE } else { T::ZERO }
+    })
+}
+
+impl Nri {
+    /// Encoder logits `K × B·E`.
+    pub(crate) fn logits<T: Scalar>(
+        &self,
+        s: &mut Session<T>,
+        p: &ParamStore<T>,
+        b: &Prepared<T>,
+    ) -> Var {
+        let x = s.tape.constant_from(&b.enc_x);
+        self.encoder.forward(s, p, x, &b.graph)
+    }
+
+    /// Gumbel-softmax sample of the edge types (training), `K × B·E`.
+    fn gumbel<T: Scalar>(&self, s: &mut Session<T>, logits: Var) -> Var {
+        let (k, e) = s.tape.shape(logits);
+        let eps = 1e-10f64;
+        let noise = {
+            let mut m = Mat::<T>::zeros(k, e);
+            let rng = s.rng();
+            for j in 0..e {
+                for i in 0..k {
+                    let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+                    m[(i, j)] = T::from_f64(-(eps - (u + eps).ln()).ln());
+                }
+            }
+            m
+        };
+        let g = s.tape.constant(noise);
+        let y = s.tape.add(logits, g);
+        let y = s.tape.scale(y, T::from_f64(1.0 / self.config.tau));
+        let soft = s.tape.softmax(y);
+        if self.config.hard {
+            let hard = argmax_one_hot(s.tape.value(soft));
+            let h = s.tape.constant(hard);
+            s.tape.straight_through(h, soft)
+        } else {
+            soft
+        }
+    }
+
+    /// Per-type edge weights for the decoder (`1 × B·E` each), zero on absent edges.
+    fn edge_weights<T: Scalar>(&self, s: &mut Session<T>, z: Var, g: &EdgeIndex) -> Vec<Var> {
+        let m = if g.all_present {
+            None
+        } else {
+            Some(mask_row(s, &g.edge_mask))
+        };
+        (0..self.config.edge_types)
+            .map(|k| {
+                let zk = s.tape.slice_rows(z, k, 1);
+                match m {
+                    Some(m) => s.tape.mul(zk, m),
+                    None => zk,
+                }
+            })
+            .collect()
+    }
+
+    /// The decoder's graph: in training a Gumbel sample (unsupervised) or the ground truth
+    /// (supervised); in evaluation the ground truth if given and supervised, otherwise the
+    /// one-hot argmax of the logits.
+    fn decoder_graph<T: Scalar>(
+        &self,
+        s: &mut Session<T>,
+        logits: Option<Var>,
+        b: &Prepared<T>,
+    ) -> Result<Var, ModelError> {
+        let k = self.config.edge_types;
+        if self.config.supervision == Supervision::Supervised
+            && let Some(l) = &b.labels
+        {
+            return Ok(one_hot(s, l, k));
+        }
+        let logits = logits.ok_or_else(|| {
+            unsupported(self.config.name(), "no logits for the decoder graph".into())
+        })?;
+        if s.training() && self.config.supervision == Supervision::Unsupervised {
+            Ok(self.gumbel(s, logits))
+        } else {
+            let hard = argmax_one_hot(s.tape.value(logits));
+            Ok(s.tape.constant(hard))
+        }
+    }
+
+    /// Runs the decoder: burn-in over the context, then `H` roll-out steps. Returns the
+    /// teacher-forced burn-in predictions (frames 1..C of the context) and the roll-out.
+    fn decode<T: Scalar>(
+        &self,
+        s: &mut Session<T>,
+        p: &ParamStore<T>,
+        b: &Prepared<T>,
+        z: Var,
+    ) -> (Vec<Var>, Vec<Var>) {
+        let Some(dec) = &self.decoder else {
+            return (Vec::new(), Vec::new());
+        };
+        let ds = self.dims.state_dims;
+        let f = self.dims.action_dims;
+        let zs = self.edge_weights(s, z, &b.graph);
+        let types = self.config.message_types();
+        let attach = |s: &mut Session<T>, state: Var, h: usize| -> Var {
+            if f == 0 {
+                state
+            } else {
+                let a = s.tape.constant_from(&b.step_actions[h]);
+                s.tape.concat_rows(&[state, a])
+            }
+        };
+        let c = b.ctx.len();
+        let horizon = b.step_actions.len();
+        let mut burn = Vec::new();
+        let mut roll = Vec::with_capacity(horizon);
+        match dec {
+            Decoder::Mlp(m) => {
+                // Markovian: only the last context frame matters.
+                let x0 = s.tape.constant_from(&b.ctx[c - 1]);
+                let mut state = s.tape.slice_rows(x0, 0, ds);
+                for h in 0..horizon {
+                    let x = if h == 0 { x0 } else { attach(s, state, h) };
+                    state = m.step(s, p, x, state, &zs, types.clone(), &b.graph);
+                    roll.push(state);
+                }
+            }
+            Decoder::Rnn(r) => {
+                let norm_types = types.len();
+                let agg_div = match self.config.agg_norm {
+                    AggNorm::FeatureDim => self.dims.node_input(),
+                    AggNorm::NMinus1 => b.graph.nodes - 1,
+                };
+                let mut hid = s.tape.full(r.hidden, b.graph.node_cols(), T::ZERO);
+                let mut state = None;
+                for t in 0..c + horizon - 1 {
+                    let (x, st) = if t < c {
+                        // Ground truth of context frame t (the last one carries step_actions[0],
+                        // which equals its own action).
+                        let x = s.tape.constant_from(&b.ctx[t]);
+                        (x, s.tape.slice_rows(x, 0, ds))
+                    } else {
+                        let st = state.unwrap_or_else(|| unreachable!("state set after burn-in"));
+                        (attach(s, st, t + 1 - c), st)
+                    };
+                    let (next, h2) = r.step(
+                        s,
+                        p,
+                        x,
+                        st,
+                        hid,
+                        &zs,
+                        types.clone(),
+                        norm_types,
+                        agg_div,
+                        &b.graph,
+                    );
+                    hid = h2;
+                    state = Some(next);
+                    if t + 1 < c {
+                        burn.push(next);
+                    } else {
+                        roll.push(next);
+                    }
+                }
+            }
+        }
+        (burn, roll)
+    }
+
+    /// The training/validation loss of a prepared batch.
+    pub(crate) fn loss<T: Scalar>(
+        &self,
+        s: &mut Session<T>,
+        p: &ParamStore<T>,
+        b: &Prepared<T>,
+    ) -> Result<Losses, ModelError> {
+        let g = &b.graph;
+        let n_nodes = g.present_nodes().max(1);
+        // Every variant trains the encoder (KL or cross-entropy), so the logits are needed.
+        let logits = Some(self.logits(s, p, b));
+        let mut terms: Vec<Var> = Vec::new();
+        let (mut nll_v, mut ce_v) = (0.0, 0.0);
+
+        // Encoder term.
+        match self.config.supervision {
+            Supervision::Unsupervised => {
+                if let Some(lg) = logits {
+                    let kl = self.kl(s, lg, g, n_nodes);
+                    terms.push(kl);
+                }
+            }
+            Supervision::Supervised | Supervision::EncoderOnly => {
+                let labels = b.labels.as_ref().ok_or_else(|| {
+                    unsupported(
+                        self.config.name(),
+                        "supervised training needs ground-truth edges in the input".into(),
+                    )
+                })?;
+                if let Some(lg) = logits {
+                    let ce = self.cross_entropy(s, lg, labels, g);
+                    ce_v = s.tape.scalar(ce).to_f64();
+                    terms.push(ce);
+                }
+            }
+        }
+
+        // Decoder term.
+        if self.decoder.is_some() {
+            let z = self.decoder_graph(s, logits, b)?;
+            let (burn, roll) = self.decode(s, p, b, z);
+            let row = if g.all_present {
+                None
+            } else {
+                Some(mask_row(s, &g.node_mask))
+            };
+            let mut sq: Option<Var> = None;
+            let mut add_err = |s: &mut Session<T>, pred: Var, target: Var| {
+                let d = s.tape.sub(pred, target);
+                let d = match row {
+                    Some(r) => s.tape.mul_row(d, r),
+                    None => d,
+                };
+                let d2 = s.tape.square(d);
+                let e = s.tape.sum(d2);
+                sq = Some(match sq {
+                    None => e,
+                    Some(a) => s.tape.add(a, e),
+                });
+            };
+            let ds = self.dims.state_dims;
+            for (t, &pred) in burn.iter().enumerate() {
+                let x = s.tape.constant_from(&b.ctx[t + 1]);
+                let target = s.tape.slice_rows(x, 0, ds);
+                add_err(s, pred, target);
+            }
+            for (h, &pred) in roll.iter().enumerate() {
+                let target = s.tape.constant_from(&b.targets[h]);
+                add_err(s, pred, target);
+            }
+            if let Some(e) = sq {
+                let nll = s.tape.scale(
+                    e,
+                    T::from_f64(1.0 / (2.0 * self.config.variance * n_nodes as f64)),
+                );
+                nll_v = s.tape.scalar(nll).to_f64();
+                terms.push(nll);
+            }
+        }
+        let mut total = terms
+            .first()
+            .copied()
+            .ok_or_else(|| unsupported(self.config.name(), "nothing to train".into()))?;
+        for &t in &terms[1..] {
+            total = s.tape.add(total, t);
+        }
+        Ok(Losses {
+            total,
+            nll: nll_v,
+            ce: ce_v,
+        })
+    }
+
+    /// `Σ p·(log(p + 1e−16) − log prior) / (present nodes)` over present edges.
+    fn kl<T: Scalar>(&self, s: &mut Session<T>, logits: Var, g: &EdgeIndex, n: usize) -> Var {
+        let k = self.config.edge_types;
+        let probs = s.tape.softmax(logits);
+        let pe = s.tape.shift(probs, T::from_f64(1e-16));
+        let lp = s.tape.log(pe);
+        let lp = match &self.config.prior {
+            Some(prior) => {
+                let lpr = s.tape.constant_fn(k, 1, |i, _| T::from_f64(-prior[i].ln()));
+                s.tape.add_col(lp, lpr)
+            }
+            None => lp,
+        };
+        let t = s.tape.mul(probs, lp);
+        let t = if g.all_present {
+            t
+        } else {
+            let m = mask_row(s, &g.edge_mask);
+            s.tape.mul_row(t, m)
+        };
+        let sum = s.tape.sum(t);
+        s.tape.scale(sum, T::ONE / T::from_usize(n))
+    }
+
+    /// Mean cross-entropy of the logits against ground-truth types over present edges.
+    fn cross_entropy<T: Scalar>(
+        &self,
+        s: &mut Session<T>,
+        logits: Var,
+        labels: &[usize],
+        g: &EdgeIndex,
+    ) -> Var {
+        let k = self.config.edge_types;
+        let ls = s.tape.log_softmax(logits);
+        let em = &g.edge_mask;
+        let sel = s.tape.constant_fn(k, labels.len(), |i, j| {
+            if em[j] && labels[j] == i {
+                T::ONE
+            } else {
+                T::ZERO
+            }
+        });
+        let t = s.tape.mul(ls, sel);
+        let sum = s.tape.sum(t);
+        let count = g.present_edges.len().max(1);
+        s.tape.scale(sum, -T::ONE / T::from_usize(count))
+    }
+
+    /// Edge-type probabilities (softmax of the encoder logits) for every edge of the batch.
+    pub fn infer_graph(&self, input: &ForecastInput) -> Result<EdgeProbs, ModelError> {
+        let b = self.prepare::<f32>(input, None)?;
+        let mut s = Session::<f32>::new();
+        s.begin(Mode::Eval, 0);
+        let lg = self.logits(&mut s, &self.store, &b);
+        let pr = s.tape.softmax(lg);
+        let m = s.tape.value(pr);
+        let (k, e) = (m.nrows(), m.ncols());
+        let mut probs = Vec::with_capacity(k * e);
+        for j in 0..e {
+            probs.extend_from_slice(m.col_as_slice(j));
+        }
+        Ok(EdgeProbs {
+            batch: input.batch(),
+            nodes: input.nodes(),
+            types: k,
+            probs,
+        })
+    }
+
+    /// Saves the model to a directory: `model.json` (configuration and dimensions) and
+    /// `weights.smgckpt` (a checkpoint), both written atomically.
+    pub fn save(&self, dir: &Path) -> Result<(), GnnError> {
+        std::fs::create_dir_all(dir).map_err(|e| GnnError::File {
+            path: dir.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let meta = ModelFile {
+            format: MODEL_FORMAT.to_string(),
+            config: self.config.clone(),
+            dims: self.dims,
+        };
+        let json = serde_json::to_vec_pretty(&meta).map_err(|e| GnnError::File {
+            path: dir.join("model.json"),
+            message: e.to_string(),
+        })?;
+        smg_nn::write_atomic(&dir.join("model.json"), &json)?;
+        Checkpoint::of_store(&self.store, 0, None)
+            .save(&dir.join("weights.smgckpt"), self.arch_hash())?;
+        Ok(())
+    }
+
+    /// Loads a model saved by [`Nri::save`], checking that the weights fit its configuration.
+    pub fn load(dir: &Path) -> Result<Self, GnnError> {
+        let path = dir.join("model.json");
+        let bytes = std::fs::read(&path).map_err(|e| GnnError::File {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        let meta: ModelFile = serde_json::from_slice(&bytes).map_err(|e| GnnError::File {
+            path: path.clone(),
+            message: format!("not an smg-gnn model description: {e}"),
+        })?;
+        if meta.format != MODEL_FORMAT {
+            return Err(GnnError::File {
+                path,
+                message: format!("format `{}`, expected `{MODEL_FORMAT}`", meta.format),
+            });
+        }
+        let mut model = Nri::new(meta.config, meta.dims)?;
+        let wpath = dir.join("weights.smgckpt");
+        let ck = Checkpoint::load(&wpath, model.arch_hash())?;
+        checkpoint::restore(&mut model.store, &ck.tensors, &wpath)?;
+        Ok(model)
+    }
+
+    /// Predicts with the model's own parameters (see [`ForwardModel::predict`]).
+    fn predict_impl(&self, input: &ForecastInput) -> Result<StateTensor, ModelError> {
+        let name = self.config.name();
+        if self.decoder.is_none() {
+            return Err(unsupported(
+                name,
+                "an encoder-only model does not predict".into(),
+            ));
+        }
+        let b = self.prepare::<f32>(input, None)?;
+        let mut s = Session::<f32>::new();
+        s.begin(Mode::Eval, 0);
+        let logits = if self.config.supervision == Supervision::Supervised && b.labels.is_some() {
+            None
+        } else {
+            Some(self.logits(&mut s, &self.store, &b))
+        };
+        let z = self.decoder_graph(&mut s, logits, &b)?;
+        let (_, roll) = self.decode(&mut s, &self.store, &b, z);
+        let shape: StateShape = input.prediction_shape();
+        let mut out = StateTensor::zeros(shape);
+        let n = input.nodes();
+        for (h, &v) in roll.iter().enumerate() {
+            let m = s.tape.value(v);
+            for col in 0..m.ncols() {
+                let (bi, ni) = (col / n, col % n);
+                let src = m.col_as_slice(col);
+                let dst = out.at_mut(bi, h, ni);
+                for (d, &x) in dst.iter_mut().zip(src) {
+                    *d = if input.mask[col] { x } else { 0.0 };
+                }
+                if input.mask[col] && src.iter().any(|x| !x.is_finite()) {
+                    return Err(ModelError::NonFinite {
+                        model: name.to_string(),
+                        batch_item: bi,
+                        step: h,
+                        node: ni,
+                    });
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+const MODEL_FORMAT: &str = "smg-gnn/nri/1";
+
+#[derive(Serialize, Deserialize)]
+struct ModelFile {
+    format: String,
+    config: NriConfig,
+    dims: NriDims,
+}
+
+/// One-hot of the column-wise argmax.
+fn argmax_one_hot<T: Scalar>(m: &Mat<T>) -> Mat<T> {
+    let (k, e) = (m.nrows(), m.ncols());
+    let mut out = Mat::<T>::zeros(k, e);
+    for j in 0..e {
+        let c = m.col_as_slice(j);
+        let mut best = 0;
+        for i in 1..k {
+            if c[i] > c[best] {
+                best = i;
+            }
+        }
+        out[(best, j)] = T::ONE;
+    }
+    out
+}
+
+impl ForwardModel for Nri {
+    fn name(&self) -> &str {
+        self.config.name()
+    }
+
+    fn num_params(&self) -> usize {
+        self.store.num_params()
+    }
+
+    fn predict(&self, input: &ForecastInput) -> Result<StateTensor, ModelError> {
+        self.predict_impl(input)
+    }
+}

@@ -1,0 +1,199 @@
+//! Training an NRI model on data sets.
+
+use serde::{Deserialize, Serialize};
+use smg_autodiff::Var;
+use smg_data::{Dataset, ForecastWindow, WindowSpec};
+use smg_nn::{Mode, NnError, ParamStore, Session, Task, TrainConfig, TrainReport};
+
+use crate::config::{NriConfig, Supervision};
+use crate::error::GnnError;
+use crate::model::{Nri, NriDims};
+
+/// How an NRI model is trained: the model, the windows of each sample, the optimisation.
+///
+/// Every training example is one window of a sample: the encoder sees the fixed frames
+/// `encoder` of the sample (thesis: frames 0–49), the decoder gets `context` ground-truth frames
+/// (its burn-in; only the last one matters for the Markovian MLP decoder) and predicts
+/// `prediction_steps` frames by rolling out on its own predictions with the known actions.
+/// Windows start at `first_start` and every `stride` frames (`0` = one window per sample).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NriTrainConfig {
+    /// The model.
+    pub model: NriConfig,
+    /// First encoder frame of every sample.
+    pub encoder_start: usize,
+    /// Number of encoder frames.
+    pub encoder_frames: usize,
+    /// Ground-truth frames given to the decoder before it predicts.
+    pub context: usize,
+    /// Frames predicted in training.
+    pub prediction_steps: usize,
+    /// Start of the first decoder window.
+    pub first_start: usize,
+    /// Distance between window starts (0 = one per sample).
+    pub stride: usize,
+    /// At most this many windows per sample.
+    pub max_windows_per_sample: Option<usize>,
+    /// Optimisation (epochs, batch size, Adam, StepLR, early stopping, checkpoint path).
+    pub train: TrainConfig,
+}
+
+impl Default for NriTrainConfig {
+    fn default() -> Self {
+        Self {
+            model: NriConfig::default(),
+            encoder_start: 0,
+            encoder_frames: 50,
+            context: 5,
+            prediction_steps: 10,
+            first_start: 0,
+            stride: 5,
+            max_windows_per_sample: None,
+            train: TrainConfig {
+                epochs: 220,
+                batch_size: 32,
+                patience: Some(5),
+                step_lr: smg_nn::StepLr::new(100, 0.5).ok(),
+                ..TrainConfig::default()
+            },
+        }
+    }
+}
+
+impl NriTrainConfig {
+    /// The window specification of the decoder windows (with the encoder frames).
+    pub fn window_spec(&self) -> WindowSpec {
+        WindowSpec {
+            context: self.context,
+            horizon: self.prediction_steps,
+            first_start: self.first_start,
+            stride: self.stride,
+            max_per_sample: self.max_windows_per_sample,
+            encoder: Some(smg_data::FrameRange::new(
+                self.encoder_start,
+                self.encoder_frames,
+            )),
+        }
+    }
+}
+
+/// The training task: windows of a training and a validation set.
+struct NriTask<'a> {
+    model: &'a Nri,
+    spec: WindowSpec,
+    train: &'a Dataset,
+    valid: &'a Dataset,
+    train_windows: Vec<ForecastWindow>,
+    valid_windows: Vec<ForecastWindow>,
+    batch_size: usize,
+}
+
+fn task_err(e: impl std::fmt::Display) -> NnError {
+    NnError::Task(e.to_string())
+}
+
+impl NriTask<'_> {
+    fn batch_loss(
+        &self,
+        s: &mut Session<f32>,
+        p: &ParamStore<f32>,
+        ds: &Dataset,
+        windows: &[ForecastWindow],
+    ) -> Result<(Var, f64, f64), NnError> {
+        let fb = ds.forecast_batch(&self.spec, windows).map_err(task_err)?;
+        let prepared = self
+            .model
+            .prepare::<f32>(&fb.input, Some(&fb.target))
+            .map_err(task_err)?;
+        let l = self.model.loss(s, p, &prepared).map_err(task_err)?;
+        Ok((l.total, l.nll, l.ce))
+    }
+}
+
+impl Task for NriTask<'_> {
+    fn num_train(&self) -> usize {
+        self.train_windows.len()
+    }
+
+    fn train_loss(
+        &self,
+        s: &mut Session<f32>,
+        p: &ParamStore<f32>,
+        batch: &[usize],
+    ) -> Result<Var, NnError> {
+        let windows: Vec<ForecastWindow> = batch.iter().map(|&i| self.train_windows[i]).collect();
+        Ok(self.batch_loss(s, p, self.train, &windows)?.0)
+    }
+
+    /// Validation: the decoder's NLL on the argmax graph (or the cross-entropy for an
+    /// encoder-only model), averaged over windows.
+    fn valid_loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>) -> Result<f64, NnError> {
+        let mut total = 0.0;
+        for chunk in self.valid_windows.chunks(self.batch_size.max(1)) {
+            s.begin(Mode::Eval, 0);
+            let (_, nll, ce) = self.batch_loss(s, p, self.valid, chunk)?;
+            let v = if self.model.config.supervision == Supervision::EncoderOnly {
+                ce
+            } else {
+                nll
+            };
+            total += v * chunk.len() as f64;
+        }
+        Ok(total / self.valid_windows.len().max(1) as f64)
+    }
+}
+
+/// Builds an NRI model for the data's dimensions and trains it on `train`, selecting the
+/// epoch with the best loss on `valid`. Both sets should be normalised with the training
+/// set's statistics (as every smg model is trained). Returns the trained model (best epoch)
+/// and the training report.
+pub fn fit(
+    train: &Dataset,
+    valid: &Dataset,
+    cfg: &NriTrainConfig,
+) -> Result<(Nri, TrainReport), GnnError> {
+    let d = train.dims();
+    let v = valid.dims();
+    if (d.nodes, d.state_dims, d.action_dims) != (v.nodes, v.state_dims, v.action_dims) {
+        return Err(GnnError::Data(format!(
+            "training and validation sets differ: {} nodes × {} state dims × {} actions vs {} × {} × {}",
+            d.nodes, d.state_dims, d.action_dims, v.nodes, v.state_dims, v.action_dims
+        )));
+    }
+    if cfg.model.supervision != Supervision::Unsupervised
+        && (train.edges().is_none() || valid.edges().is_none())
+    {
+        return Err(GnnError::Data(
+            "supervised training needs ground-truth edges in both data sets".into(),
+        ));
+    }
+    let spec = cfg.window_spec();
+    let train_windows = spec.windows(train)?;
+    let valid_windows = spec.windows(valid)?;
+    if valid_windows.is_empty() {
+        return Err(GnnError::Data("the validation set has no windows".into()));
+    }
+    let dims = NriDims {
+        state_dims: d.state_dims,
+        action_dims: d.action_dims,
+        encoder_frames: cfg.encoder_frames,
+    };
+    let mut model = Nri::new(cfg.model.clone(), dims)?;
+    let mut store = model.store.clone();
+    let arch = model.arch_hash();
+    let report = {
+        let task = NriTask {
+            model: &model,
+            spec,
+            train,
+            valid,
+            train_windows,
+            valid_windows,
+            batch_size: cfg.train.batch_size,
+        };
+        smg_nn::train(&task, &mut store, &cfg.train, arch)?
+    };
+    model.store = store;
+    Ok((model, report))
+}

@@ -1,0 +1,480 @@
+//! Model tests: parameter counts, gradient checks through both decoders, permutation
+//! equivariance, masks, action alignment, files.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use smg_autodiff::GradcheckOptions;
+use smg_data::{
+    ActionShape, ActionTensor, ForecastInput, ForwardModel, FrameBlock, StateShape, StateTensor,
+    Units,
+};
+use smg_gnn::{AggNorm, DecoderKind, Nri, NriConfig, NriDims, Supervision, num_edges};
+use smg_nn::{Mode, gradcheck_params};
+
+fn u(r: &mut ChaCha8Rng) -> f32 {
+    (r.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+}
+
+/// A random forecast input: B samples, N nodes, C context frames, H steps, Ds, F.
+#[allow(clippy::too_many_arguments)]
+fn input(
+    b: usize,
+    n: usize,
+    c: usize,
+    h: usize,
+    ds: usize,
+    f: usize,
+    enc: Option<usize>,
+    seed: u64,
+) -> (ForecastInput, StateTensor) {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    let st = |frames: usize, r: &mut ChaCha8Rng| {
+        let shape = StateShape {
+            batch: b,
+            frames,
+            nodes: n,
+            dims: ds,
+        };
+        StateTensor::new(shape, (0..shape.len()).map(|_| u(r)).collect()).unwrap()
+    };
+    let ac = |frames: usize, r: &mut ChaCha8Rng| {
+        let shape = ActionShape {
+            batch: b,
+            frames,
+            dims: f,
+        };
+        ActionTensor::new(shape, (0..shape.len()).map(|_| u(r)).collect()).unwrap()
+    };
+    let context = FrameBlock {
+        state: st(c, &mut r),
+        actions: ac(c, &mut r),
+    };
+    let mut step_actions = ac(h, &mut r);
+    // step_actions[0] repeats the last context action.
+    for bi in 0..b {
+        let last = context.actions.at(bi, c - 1).to_vec();
+        let o = bi * h * f;
+        step_actions.data[o..o + f].copy_from_slice(&last);
+    }
+    let encoder = enc.map(|e| FrameBlock {
+        state: st(e, &mut r),
+        actions: ac(e, &mut r),
+    });
+    let mut edges = vec![0u8; b * n * n];
+    for bi in 0..b {
+        for i in 0..n {
+            for j in 0..n {
+                if i != j && (i + j + bi) % 3 == 0 {
+                    edges[bi * n * n + i * n + j] = 1;
+                }
+            }
+        }
+    }
+    let target = st(h, &mut r);
+    (
+        ForecastInput {
+            context,
+            step_actions,
+            mask: vec![true; b * n],
+            encoder,
+            edges: Some(edges),
+            units: Units::Normalised,
+        },
+        target,
+    )
+}
+
+#[test]
+fn springs_encoder_parameter_count_matches_reference() {
+    let dims = NriDims {
+        state_dims: 4,
+        action_dims: 0,
+        encoder_frames: 49,
+    };
+    let m = Nri::new(
+        NriConfig {
+            decoder: DecoderKind::Mlp,
+            ..NriConfig::default()
+        },
+        dims,
+    )
+    .unwrap();
+    assert_eq!(m.encoder_params(), 710_146);
+    // MLP decoder: 2 × (2D·H + H + H·H + H) + (D+H)·H + H + H·H + H + H·D + D with D = 4.
+    let (d, h) = (4usize, 256usize);
+    let expect = 2 * (2 * d * h + h + h * h + h) + (d + h) * h + h + h * h + h + h * d + d;
+    assert_eq!(m.decoder_params(), expect);
+    // Without the factor graph mlp4 takes 2H.
+    let nf = Nri::new(
+        NriConfig {
+            factor: false,
+            ..NriConfig::default()
+        },
+        dims,
+    )
+    .unwrap();
+    assert_eq!(nf.encoder_params(), 710_146 - 256 * 256);
+    assert!(
+        Nri::new(
+            NriConfig {
+                edge_types: 1,
+                ..NriConfig::default()
+            },
+            dims
+        )
+        .is_err()
+    );
+}
+
+fn tiny(decoder: DecoderKind, supervision: Supervision, k: usize, skip_first: bool) -> NriConfig {
+    NriConfig {
+        edge_types: k,
+        encoder_hidden: 5,
+        decoder_hidden: 4,
+        decoder,
+        skip_first,
+        supervision,
+        dropout: 0.2,
+        // σ² = 0.5 keeps the loss O(1): with 5e−5 it is ~1e5 and the central difference's
+        // rounding error ε·|f|/h ≈ 2e−5 swamps small gradients.
+        variance: 0.5,
+        init_seed: 3,
+        ..NriConfig::default()
+    }
+}
+
+#[test]
+fn gradient_check_through_both_decoders() {
+    let cases = [
+        (DecoderKind::Rnn, Supervision::Unsupervised, 2, false, true),
+        (DecoderKind::Rnn, Supervision::Unsupervised, 2, true, true),
+        (DecoderKind::Rnn, Supervision::Unsupervised, 2, false, false),
+        (DecoderKind::Mlp, Supervision::Unsupervised, 2, true, false),
+        (DecoderKind::Mlp, Supervision::EncoderOnly, 2, false, false),
+        (DecoderKind::Mlp, Supervision::Supervised, 3, true, true),
+        (DecoderKind::Rnn, Supervision::Supervised, 3, false, true),
+        (DecoderKind::Mlp, Supervision::EncoderOnly, 3, false, false),
+    ];
+    for (dec, sup, k, skip, factor) in cases {
+        let mut cfg = tiny(dec, sup, k, skip);
+        cfg.factor = factor;
+        let dims = NriDims {
+            state_dims: 2,
+            action_dims: 1,
+            encoder_frames: 3,
+        };
+        let model = Nri::new(cfg, dims).unwrap();
+        let (mut inp, target) = input(2, 3, 2, 2, 2, 1, Some(3), 5);
+        if k == 3 {
+            for e in inp.edges.as_mut().unwrap().iter_mut() {
+                if *e == 1 {
+                    *e = 2;
+                }
+            }
+        }
+        let store64 = model.store.cast::<f64>();
+        let prepared = smg_gnn_test_support::prepare(&model, &inp, &target);
+        gradcheck_params(
+            &store64,
+            Mode::Train,
+            GradcheckOptions {
+                rtol: 1e-4,
+                atol: 1e-6,
+                ..Default::default()
+            },
+            |s, p| smg_gnn_test_support::loss(&model, s, p, &prepared),
+        )
+        .unwrap_or_else(|e| {
+            let name = store64.name(smg_autodiff::ParamId(e.input as u32));
+            panic!("{dec:?} {sup:?} K={k} skip_first={skip} factor={factor}: {e} ({name})")
+        });
+    }
+}
+
+/// Access to crate internals for the gradient check, through the public test hooks.
+mod smg_gnn_test_support {
+    pub use smg_gnn::testing::{loss, prepare};
+}
+
+fn permute_input(inp: &ForecastInput, perm: &[usize]) -> ForecastInput {
+    // perm[new] = old
+    let n = inp.nodes();
+    let mut out = inp.clone();
+    let permute_state = |t: &StateTensor| {
+        let mut o = t.clone();
+        for b in 0..t.shape.batch {
+            for f in 0..t.shape.frames {
+                for new in 0..n {
+                    o.at_mut(b, f, new).copy_from_slice(t.at(b, f, perm[new]));
+                }
+            }
+        }
+        o
+    };
+    out.context.state = permute_state(&inp.context.state);
+    if let Some(e) = &inp.encoder {
+        out.encoder = Some(FrameBlock {
+            state: permute_state(&e.state),
+            actions: e.actions.clone(),
+        });
+    }
+    let b = inp.batch();
+    for bi in 0..b {
+        for new in 0..n {
+            out.mask[bi * n + new] = inp.mask[bi * n + perm[new]];
+        }
+    }
+    if let Some(e) = &inp.edges {
+        let mut o = e.clone();
+        for bi in 0..b {
+            for i in 0..n {
+                for j in 0..n {
+                    o[bi * n * n + i * n + j] = e[bi * n * n + perm[i] * n + perm[j]];
+                }
+            }
+        }
+        out.edges = Some(o);
+    }
+    out
+}
+
+#[test]
+fn permutation_equivariance() {
+    let n = 5;
+    let perm = [3usize, 0, 4, 1, 2];
+    for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
+        let cfg = NriConfig {
+            encoder_hidden: 16,
+            decoder_hidden: 16,
+            decoder: dec,
+            init_seed: 1,
+            ..NriConfig::default()
+        };
+        let dims = NriDims {
+            state_dims: 3,
+            action_dims: 2,
+            encoder_frames: 6,
+        };
+        let model = Nri::new(cfg, dims).unwrap();
+        let (mut inp, _) = input(2, n, 4, 3, 3, 2, Some(6), 7);
+        inp.mask[n + 2] = false; // node 2 of sample 1 is absent
+        for t in 0..4 {
+            inp.context.state.at_mut(1, t, 2).fill(0.0);
+        }
+        if let Some(e) = inp.encoder.as_mut() {
+            for t in 0..6 {
+                e.state.at_mut(1, t, 2).fill(0.0);
+            }
+        }
+        let ed = inp.edges.as_mut().unwrap();
+        for j in 0..n {
+            ed[n * n + 2 * n + j] = 0;
+            ed[n * n + j * n + 2] = 0;
+        }
+        let pin = permute_input(&inp, &perm);
+        let p0 = model.predict(&inp).unwrap();
+        let p1 = model.predict(&pin).unwrap();
+        let g0 = model.infer_graph(&inp).unwrap();
+        let g1 = model.infer_graph(&pin).unwrap();
+        let e = num_edges(n);
+        for b in 0..2 {
+            for new in 0..n {
+                let old = perm[new];
+                if !inp.mask[b * n + old] {
+                    continue;
+                }
+                for h in 0..3 {
+                    for (x, y) in p1.at(b, h, new).iter().zip(p0.at(b, h, old)) {
+                        assert!((x - y).abs() < 1e-5, "{dec:?}: prediction not equivariant");
+                    }
+                }
+                for new_j in 0..n {
+                    if new_j == new || !inp.mask[b * n + perm[new_j]] {
+                        continue;
+                    }
+                    let (old_i, old_j) = (old, perm[new_j]);
+                    let ke = |i: usize, j: usize| i * (n - 1) + if j < i { j } else { j - 1 };
+                    for k in 0..2 {
+                        let a = g1.probs[(b * e + ke(new, new_j)) * 2 + k];
+                        let c = g0.probs[(b * e + ke(old_i, old_j)) * 2 + k];
+                        assert!(
+                            (a - c).abs() < 1e-5,
+                            "{dec:?}: edge probabilities not equivariant"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn absent_nodes_do_not_influence_present_ones() {
+    let n = 4;
+    let cfg = NriConfig {
+        encoder_hidden: 12,
+        decoder_hidden: 12,
+        init_seed: 2,
+        ..NriConfig::default()
+    };
+    let dims = NriDims {
+        state_dims: 3,
+        action_dims: 1,
+        encoder_frames: 5,
+    };
+    for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
+        let model = Nri::new(
+            NriConfig {
+                decoder: dec,
+                ..cfg.clone()
+            },
+            dims,
+        )
+        .unwrap();
+        let (mut a, _) = input(1, n, 3, 4, 3, 1, Some(5), 11);
+        a.mask[3] = false;
+        let mut b = a.clone();
+        // Garbage in the absent node must not matter.
+        for t in 0..3 {
+            b.context.state.at_mut(0, t, 3).fill(123.0);
+        }
+        for t in 0..5 {
+            b.encoder
+                .as_mut()
+                .unwrap()
+                .state
+                .at_mut(0, t, 3)
+                .fill(-77.0);
+        }
+        let (pa, pb) = (model.predict(&a).unwrap(), model.predict(&b).unwrap());
+        for h in 0..4 {
+            for node in 0..3 {
+                assert_eq!(pa.at(0, h, node), pb.at(0, h, node), "{dec:?}");
+            }
+            assert!(
+                pa.at(0, h, 3).iter().all(|&x| x == 0.0),
+                "absent nodes predict zeros"
+            );
+        }
+    }
+}
+
+#[test]
+fn prediction_uses_the_action_of_the_frame_it_steps_from() {
+    // Changing step_actions[h] may change predictions from step h on, never before.
+    let cfg = NriConfig {
+        encoder_hidden: 8,
+        decoder_hidden: 8,
+        init_seed: 4,
+        ..NriConfig::default()
+    };
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 2,
+        encoder_frames: 4,
+    };
+    for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
+        let model = Nri::new(
+            NriConfig {
+                decoder: dec,
+                ..cfg.clone()
+            },
+            dims,
+        )
+        .unwrap();
+        let (a, _) = input(1, 3, 4, 5, 2, 2, Some(4), 13);
+        let base = model.predict(&a).unwrap();
+        for h in 1..5 {
+            let mut b = a.clone();
+            let o = h * 2;
+            b.step_actions.data[o] += 0.5;
+            let p = model.predict(&b).unwrap();
+            for step in 0..5 {
+                let same = (0..3).all(|n| p.at(0, step, n) == base.at(0, step, n));
+                assert_eq!(
+                    same,
+                    step < h,
+                    "{dec:?}: action {h} changed step {step}: {}",
+                    !same
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn save_and_load_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = NriConfig {
+        encoder_hidden: 8,
+        decoder_hidden: 8,
+        agg_norm: AggNorm::NMinus1,
+        ..NriConfig::default()
+    };
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 1,
+        encoder_frames: 3,
+    };
+    let model = Nri::new(cfg, dims).unwrap();
+    model.save(dir.path()).unwrap();
+    let back = Nri::load(dir.path()).unwrap();
+    let (inp, _) = input(2, 3, 2, 2, 2, 1, Some(3), 17);
+    assert_eq!(model.predict(&inp).unwrap(), back.predict(&inp).unwrap());
+    // A model description for other weights is refused.
+    let other = Nri::new(
+        NriConfig {
+            encoder_hidden: 9,
+            ..model.config.clone()
+        },
+        dims,
+    )
+    .unwrap();
+    other.save(&dir.path().join("other")).unwrap();
+    std::fs::copy(
+        dir.path().join("other/weights.smgckpt"),
+        dir.path().join("weights.smgckpt"),
+    )
+    .unwrap();
+    assert!(Nri::load(dir.path()).is_err());
+    std::fs::write(dir.path().join("model.json"), b"{ not json").unwrap();
+    let e = Nri::load(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("model.json"), "{e}");
+}
+
+#[test]
+fn wrong_inputs_are_errors() {
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 1,
+        encoder_frames: 3,
+    };
+    let model = Nri::new(
+        NriConfig {
+            encoder_hidden: 4,
+            decoder_hidden: 4,
+            ..NriConfig::default()
+        },
+        dims,
+    )
+    .unwrap();
+    let (inp, _) = input(1, 3, 2, 2, 3, 1, Some(3), 1);
+    assert!(model.predict(&inp).is_err(), "state dims differ");
+    let (inp, _) = input(1, 3, 2, 2, 2, 1, Some(4), 1);
+    assert!(model.predict(&inp).is_err(), "encoder frames differ");
+    let enc_only = Nri::new(
+        NriConfig {
+            supervision: Supervision::EncoderOnly,
+            encoder_hidden: 4,
+            ..NriConfig::default()
+        },
+        dims,
+    )
+    .unwrap();
+    let (inp, _) = input(1, 3, 2, 2, 2, 1, Some(3), 1);
+    assert!(enc_only.predict(&inp).is_err());
+    assert!(enc_only.infer_graph(&inp).is_ok());
+    assert_eq!(enc_only.decoder_params(), 0);
+}
