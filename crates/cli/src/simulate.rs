@@ -257,3 +257,65 @@ fn draw(ds: &Dataset, k: usize, out: &std::path::Path) -> Result<()> {
     root.present()?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(out: PathBuf) -> SimulateArgs {
+        SimulateArgs {
+            suite: None,
+            config: None,
+            plot: false,
+            input: None,
+            sample: 0,
+            out,
+            seed: None,
+            npy: false,
+            quiet: true,
+        }
+    }
+
+    #[test]
+    fn custom_hand_writes_a_data_set_and_plot_draws_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("hand.json");
+        std::fs::write(
+            &cfg,
+            r#"{"slots": [0, 4, 8], "samples": 2, "motion": "tri+sincos",
+                "suite": {"timing": {"frames": 12, "substeps": 4}}}"#,
+        )
+        .unwrap();
+        let smg = dir.path().join("hand.smg");
+        run(SimulateArgs {
+            config: Some(cfg),
+            seed: Some(3),
+            ..args(smg.clone())
+        })
+        .unwrap();
+        let ds = Dataset::load(&smg).unwrap();
+        assert_eq!((ds.samples(), ds.dims().frames), (2, 12));
+        assert_eq!(ds.present_nodes(0), 9);
+        let svg = dir.path().join("hand.svg");
+        run(SimulateArgs {
+            plot: true,
+            input: Some(smg.clone()),
+            sample: 1,
+            ..args(svg.clone())
+        })
+        .unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap();
+        assert!(text.starts_with("<svg") && text.contains("tri+sincos"));
+        // out-of-range sample and missing mode are errors
+        assert!(
+            run(SimulateArgs {
+                plot: true,
+                input: Some(smg),
+                sample: 2,
+                ..args(svg.clone())
+            })
+            .is_err()
+        );
+        assert!(run(args(svg)).is_err());
+    }
+}

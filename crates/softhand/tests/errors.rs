@@ -1,0 +1,132 @@
+//! Bad user input is an error, never a panic.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use smg_softhand::finger::{Segment, SegmentKind};
+use smg_softhand::{
+    FingerGeometry, FingerModel, FingerParams, HandSpec, Material, MotionSpec, Placement,
+    PreparedFinger, SoftHandError, StaticLoad, Timing,
+};
+
+#[test]
+fn invalid_models_are_rejected_with_named_fields() {
+    let g = FingerGeometry::thesis();
+    let bad_dt = FingerParams {
+        dt: 0.01,
+        ..FingerParams::default()
+    };
+    let err = FingerModel::new(&g, bad_dt).unwrap_err();
+    assert!(err.to_string().contains("params.dt"), "{err}");
+    let bad_mat = FingerParams {
+        material: Material::new(500.0, 0.5),
+        ..FingerParams::default()
+    };
+    assert!(matches!(
+        FingerModel::new(&g, bad_mat),
+        Err(SoftHandError::InvalidParameter { .. })
+    ));
+    let mut off_node = g.clone();
+    off_node.sampled_arc = [64.0, 35.0, 5.0];
+    let err = FingerModel::new(&off_node, FingerParams::default()).unwrap_err();
+    assert!(err.to_string().contains("sampled_arc[0]"), "{err}");
+    let mut zero = g.clone();
+    zero.segments[1] = Segment {
+        kind: SegmentKind::Block,
+        length: 0.0,
+        thickness: 15.0,
+        width: 15.0,
+        elements: 1,
+    };
+    assert!(FingerModel::new(&zero, FingerParams::default()).is_err());
+    let mut no_elems = g.clone();
+    no_elems.segments[0].elements = 0;
+    assert!(FingerModel::new(&no_elems, FingerParams::default()).is_err());
+    let empty = FingerGeometry {
+        segments: vec![],
+        ..g.clone()
+    };
+    assert!(FingerModel::new(&empty, FingerParams::default()).is_err());
+    let model = FingerModel::new(&g, FingerParams::default()).unwrap();
+    let mut st = model.rest_state();
+    let load = StaticLoad {
+        point_loads: vec![(99, [0.0, 1.0, 0.0])],
+        ..Default::default()
+    };
+    assert!(model.solve_static(&mut st, &load, 1).is_err());
+}
+
+#[test]
+fn invalid_commands_and_hands_are_rejected() {
+    let finger = PreparedFinger::new(&FingerGeometry::thesis(), FingerParams::default()).unwrap();
+    assert!(
+        finger
+            .simulate(
+                &[1.0; 10],
+                Timing {
+                    frames: 20,
+                    substeps: 4
+                }
+            )
+            .is_err()
+    );
+    assert!(
+        finger
+            .simulate(
+                &[f64::NAN; 20],
+                Timing {
+                    frames: 20,
+                    substeps: 4
+                }
+            )
+            .is_err()
+    );
+    assert!(
+        finger
+            .simulate(
+                &[1.0; 20],
+                Timing {
+                    frames: 20,
+                    substeps: 0
+                }
+            )
+            .is_err()
+    );
+    let hand = HandSpec {
+        slots: vec![0, 0],
+        geometry: FingerGeometry::thesis(),
+        params: FingerParams::default(),
+        placement: Placement::default(),
+        timing: Timing {
+            frames: 5,
+            substeps: 4,
+        },
+    };
+    assert!(hand.simulate(&[vec![0.0; 5], vec![0.0; 5]]).is_err());
+    let hand = HandSpec {
+        slots: vec![0, 12],
+        ..hand
+    };
+    assert!(hand.simulate(&[vec![0.0; 5], vec![0.0; 5]]).is_err());
+    let hand = HandSpec {
+        slots: vec![0, 6],
+        ..hand
+    };
+    assert!(hand.simulate(&[vec![0.0; 5]]).is_err());
+    assert_eq!(
+        hand.simulate(&[vec![0.0; 5], vec![1.0; 5]])
+            .unwrap()
+            .positions
+            .len(),
+        5
+    );
+    let bad = MotionSpec {
+        delta_min: 5.0,
+        delta_max: 1.0,
+        ..MotionSpec::default()
+    };
+    assert!(bad.validate().is_err());
+    let bad = MotionSpec {
+        amplitude: (0.0, 0.5),
+        ..MotionSpec::default()
+    };
+    assert!(bad.validate().is_err());
+}
