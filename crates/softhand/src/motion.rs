@@ -133,10 +133,10 @@ pub struct MotionSpec {
 impl Default for MotionSpec {
     fn default() -> Self {
         Self {
-            delta_min: 7.0,
-            delta_max: 27.0,
-            amplitude: (0.3, 0.65),
-            scale: (6.0, 14.0),
+            delta_min: 8.5,
+            delta_max: 28.5,
+            amplitude: (0.22, 0.45),
+            scale: (4.5, 10.0),
             ramp_frames: 25.0,
         }
     }

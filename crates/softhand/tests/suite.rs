@@ -97,11 +97,13 @@ fn plans_have_the_thesis_sizes_and_documented_disjointness() {
     assert_eq!(streams.len(), 1488);
 }
 
+const FRAMES: usize = 12;
+
 fn short_config(seed: u64) -> SuiteConfig {
     SuiteConfig {
         seed,
         timing: Timing {
-            frames: 20,
+            frames: FRAMES,
             substeps: 4,
         },
         ..SuiteConfig::default()
@@ -115,7 +117,7 @@ fn data_layout_edges_masks_actions() {
     let d = ds.dims();
     assert_eq!(
         (d.samples, d.frames, d.nodes, d.state_dims, d.action_dims),
-        (120, 20, 12, 3, 4)
+        (120, FRAMES, 12, 3, 4)
     );
     for s in 0..d.samples {
         assert_eq!(ds.edge_count(s), Some(16));
@@ -149,7 +151,7 @@ fn data_layout_edges_masks_actions() {
         assert_eq!(t3.present_nodes(s), 9);
         assert_eq!(t3.edge_count(s), Some(12));
         assert!(!t3.sample_mask(s)[9..].iter().any(|m| *m));
-        for t in 0..20 {
+        for t in 0..FRAMES {
             assert_eq!(t3.action_at(s, t)[3], 0.0);
             assert_eq!(t3.state_at(s, t, 10), &[0.0; 3]);
         }
