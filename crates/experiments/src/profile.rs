@@ -1,0 +1,337 @@
+//! Run profiles: plain TOML files (`xtask/profiles/{tiny,quick,paper}.toml`) holding every
+//! setting of a run — data, windows, per-family training settings, seeds.
+//!
+//! Unknown fields are rejected (a typo is an error naming the field, not a silently ignored
+//! setting) and [`Profile::validate`] checks every value against the data layout.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ExpError, Result};
+use crate::registry::ModelKind;
+
+/// A complete run configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Profile {
+    /// Name; results go to `<out>/<name>/`.
+    pub name: String,
+    /// One line on what the profile is for.
+    #[serde(default)]
+    pub description: String,
+    /// Default number of seeds per cell (`--seeds` overrides).
+    pub seeds: usize,
+    /// Added to the seed index: cell `k` trains with seed `seed_base + k`.
+    #[serde(default)]
+    pub seed_base: u64,
+    /// The data sets.
+    pub data: DataProfile,
+    /// Windows and evaluation.
+    pub protocol: Protocol,
+    /// Training settings per model family (`linear`, `mlp`, `lstm`, `nri-mlp`, `nri-rnn`).
+    pub models: BTreeMap<String, FamilySettings>,
+}
+
+/// Which data the run uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataProfile {
+    /// Seed of the simulated suite.
+    #[serde(default)]
+    pub suite_seed: u64,
+    /// Use this many Trainset samples (evenly spread over the set; `None` = all 300).
+    #[serde(default)]
+    pub train_samples: Option<usize>,
+    /// Use at most this many samples of each test set (evenly spread; `None` = all).
+    #[serde(default)]
+    pub test_samples: Option<usize>,
+    /// Every `valid_every`-th (kept) Trainset sample goes to the validation split (early
+    /// stopping / model selection), the rest is trained on.
+    pub valid_every: usize,
+}
+
+/// The forecast windows shared by every model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Protocol {
+    /// Context (burn-in) frames given to each model; models use as many trailing frames as
+    /// they need (LSTM: 50 in the thesis, MLP/LINEAR: 5).
+    pub context: usize,
+    /// The NRI encoder sees frames `0 .. encoder_frames` of each sample (never a predicted
+    /// frame: windows start at frame ≥ 0, so predictions start at frame ≥ `context` ≥ this).
+    pub encoder_frames: usize,
+    /// Distance between training window starts.
+    pub train_stride: usize,
+    /// At most this many training windows per sample.
+    #[serde(default)]
+    pub train_windows_per_sample: Option<usize>,
+    /// Distance between evaluation window starts.
+    pub eval_stride: usize,
+    /// At most this many evaluation windows per sample.
+    #[serde(default)]
+    pub eval_windows_per_sample: Option<usize>,
+    /// Every model is rolled out this many steps on every test window; `MSE_k` for k ≤ this
+    /// is read off the same roll-out (thesis: 25).
+    pub eval_horizon: usize,
+    /// Windows per evaluation batch.
+    pub eval_batch: usize,
+    /// Prediction step of the baseline, ablation, connectivity and edge-type experiments
+    /// (thesis: 10).
+    pub prediction_steps: usize,
+    /// Prediction steps of the prediction-step experiment (thesis Fig. 6.6: 5, 10, 15, 20, 25).
+    pub prediction_step_sweep: Vec<usize>,
+    /// Edge types of the edge-type experiment (thesis Table 6.3: 2 and 3).
+    pub edge_type_sweep: Vec<usize>,
+}
+
+/// Training settings of one model family. `extra` is handed to the family's own serde config
+/// (fields it does not know are an error of that family).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FamilySettings {
+    /// Hidden width.
+    pub hidden: usize,
+    /// Maximum epochs.
+    pub epochs: usize,
+    /// Mini-batch size.
+    pub batch_size: usize,
+    /// Learning rate.
+    pub lr: f64,
+    /// Early-stopping patience in epochs (`None`: train all epochs, keep the best).
+    #[serde(default)]
+    pub patience: Option<usize>,
+    /// Family-specific settings.
+    #[serde(default)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Frames of every simulated sample.
+pub const FRAMES: usize = 100;
+
+impl Profile {
+    /// Parses a profile from TOML text; `path` is only used in messages.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        let p: Profile = toml::from_str(text).map_err(|e| ExpError::Profile {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        p.validate().map_err(|e| ExpError::Profile {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Ok(p)
+    }
+
+    /// Reads and validates a profile file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| ExpError::Profile {
+            path: path.to_path_buf(),
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// The profile as TOML (printed at the start of a run and stored with its results).
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string(self).map_err(|e| ExpError::config("profile", "a serialisable profile", e))
+    }
+
+    /// The settings of `kind`'s family.
+    pub fn family(&self, kind: ModelKind) -> Result<&FamilySettings> {
+        self.models.get(kind.name()).ok_or_else(|| {
+            ExpError::config(
+                format!("models.{}", kind.name()),
+                "a [models.<family>] table with hidden, epochs, batch_size, lr",
+                "nothing",
+            )
+        })
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |field: &str, v: usize| {
+            if v == 0 {
+                Err(ExpError::config(field, "at least 1", v))
+            } else {
+                Ok(())
+            }
+        };
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(ExpError::config(
+                "name",
+                "a non-empty name of letters, digits, '-' and '_'",
+                format!("{:?}", self.name),
+            ));
+        }
+        pos("seeds", self.seeds)?;
+        pos("data.valid_every", self.data.valid_every)?;
+        if self.data.valid_every == 1 {
+            return Err(ExpError::config(
+                "data.valid_every",
+                "at least 2 (1 would leave nothing to train on)",
+                1,
+            ));
+        }
+        if let Some(n) = self.data.train_samples {
+            pos("data.train_samples", n)?;
+            if n < self.data.valid_every {
+                return Err(ExpError::config(
+                    "data.train_samples",
+                    format!("at least valid_every = {}", self.data.valid_every),
+                    n,
+                ));
+            }
+        }
+        if let Some(n) = self.data.test_samples {
+            pos("data.test_samples", n)?;
+        }
+        let p = &self.protocol;
+        pos("protocol.context", p.context)?;
+        pos("protocol.encoder_frames", p.encoder_frames)?;
+        pos("protocol.train_stride", p.train_stride)?;
+        pos("protocol.eval_stride", p.eval_stride)?;
+        pos("protocol.eval_horizon", p.eval_horizon)?;
+        pos("protocol.eval_batch", p.eval_batch)?;
+        pos("protocol.prediction_steps", p.prediction_steps)?;
+        if p.encoder_frames > p.context {
+            return Err(ExpError::config(
+                "protocol.encoder_frames",
+                format!(
+                    "at most context = {} (the encoder must not see predicted frames)",
+                    p.context
+                ),
+                p.encoder_frames,
+            ));
+        }
+        let max_ps = p
+            .prediction_step_sweep
+            .iter()
+            .copied()
+            .chain([p.prediction_steps])
+            .max()
+            .unwrap_or(0);
+        if p.context + p.eval_horizon.max(max_ps) > FRAMES {
+            return Err(ExpError::config(
+                "protocol",
+                format!("context + max(eval_horizon, prediction steps) ≤ {FRAMES} frames"),
+                format!(
+                    "context {} + {} = {}",
+                    p.context,
+                    p.eval_horizon.max(max_ps),
+                    p.context + p.eval_horizon.max(max_ps)
+                ),
+            ));
+        }
+        if p.prediction_steps > p.eval_horizon {
+            return Err(ExpError::config(
+                "protocol.prediction_steps",
+                format!("at most eval_horizon = {}", p.eval_horizon),
+                p.prediction_steps,
+            ));
+        }
+        for (i, &ps) in p.prediction_step_sweep.iter().enumerate() {
+            pos(&format!("protocol.prediction_step_sweep[{i}]"), ps)?;
+        }
+        for (i, &k) in p.edge_type_sweep.iter().enumerate() {
+            if !(2..=4).contains(&k) {
+                return Err(ExpError::config(
+                    format!("protocol.edge_type_sweep[{i}]"),
+                    "2, 3 or 4 edge types",
+                    k,
+                ));
+            }
+        }
+        for (name, f) in &self.models {
+            if ModelKind::parse(name).is_none_or(|k| k == ModelKind::HoldLast) {
+                return Err(ExpError::config(
+                    format!("models.{name}"),
+                    "one of linear, mlp, lstm, nri-mlp, nri-rnn",
+                    name,
+                ));
+            }
+            pos(&format!("models.{name}.hidden"), f.hidden)?;
+            pos(&format!("models.{name}.epochs"), f.epochs)?;
+            pos(&format!("models.{name}.batch_size"), f.batch_size)?;
+            if !(f.lr.is_finite() && f.lr > 0.0) {
+                return Err(ExpError::config(
+                    format!("models.{name}.lr"),
+                    "a positive finite learning rate",
+                    f.lr,
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub(crate) fn tiny_toml() -> String {
+        r#"
+name = "unit"
+seeds = 2
+[data]
+train_samples = 20
+test_samples = 6
+valid_every = 5
+[protocol]
+context = 10
+encoder_frames = 10
+train_stride = 20
+eval_stride = 20
+eval_horizon = 12
+eval_batch = 16
+prediction_steps = 5
+prediction_step_sweep = [5, 10]
+edge_type_sweep = [2, 3]
+[models.mlp]
+hidden = 8
+epochs = 1
+batch_size = 8
+lr = 1e-3
+"#
+        .to_string()
+    }
+
+    #[test]
+    fn parses_and_rejects_bad_values_naming_the_field() {
+        let p = Profile::from_toml(&tiny_toml(), Path::new("unit.toml")).unwrap();
+        assert_eq!(p.protocol.context, 10);
+        assert_eq!(p.family(ModelKind::Mlp).unwrap().hidden, 8);
+        let round = Profile::from_toml(&p.to_toml().unwrap(), Path::new("x")).unwrap();
+        assert_eq!(round, p);
+
+        let typo = tiny_toml().replace("eval_batch", "eval_bacth");
+        let e = Profile::from_toml(&typo, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("t.toml") && e.contains("eval_bacth"), "{e}");
+
+        let bad = tiny_toml().replace("encoder_frames = 10", "encoder_frames = 11");
+        let e = Profile::from_toml(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("protocol.encoder_frames"), "{e}");
+
+        let bad = tiny_toml().replace("[models.mlp]", "[models.mpl]");
+        let e = Profile::from_toml(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("models.mpl"), "{e}");
+
+        let bad = tiny_toml().replace("eval_horizon = 12", "eval_horizon = 95");
+        let e = Profile::from_toml(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("protocol"), "{e}");
+    }
+}

@@ -1,0 +1,295 @@
+//! The model registry: every model family plugs into the suite through one small adapter.
+//!
+//! A [`ModelSpec`] names a model (kind, supervision, edge types, prediction step); [`fit`]
+//! trains it, [`load`] reads a trained one back, and both return a [`TrainedModel`] — a
+//! [`ForwardModel`] that may also infer graphs. To add a family: give it a [`ModelKind`], an
+//! arm in [`available`], [`fit`] and [`load`], and nothing else changes (experiments, caching,
+//! evaluation and reports only see [`TrainedModel`]).
+//!
+//! Families whose crate is not part of this build answer [`available`] with the reason; the
+//! runner then reports their rows as *not run* with that reason instead of inventing numbers.
+
+use std::path::Path;
+
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+use smg_data::{Dataset, ForecastInput, ForwardModel, HoldLast, ModelError, WindowSpec};
+
+use crate::error::{ExpError, Result};
+use crate::profile::FamilySettings;
+
+/// The model families of the thesis (plus the persistence reference).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    /// Repeat the last observed frame (no parameters): the floor every model must beat.
+    HoldLast,
+    /// LINEAR baseline.
+    Linear,
+    /// MLP baseline.
+    Mlp,
+    /// LSTM baseline.
+    Lstm,
+    /// NRI with the MLP (Markovian) decoder.
+    NriMlp,
+    /// NRI with the RNN decoder.
+    NriRnn,
+}
+
+/// Every kind, in report order.
+pub const ALL_KINDS: [ModelKind; 6] = [
+    ModelKind::HoldLast,
+    ModelKind::Linear,
+    ModelKind::Mlp,
+    ModelKind::Lstm,
+    ModelKind::NriMlp,
+    ModelKind::NriRnn,
+];
+
+impl ModelKind {
+    /// CLI and profile name: `hold-last`, `linear`, `mlp`, `lstm`, `nri-mlp`, `nri-rnn`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::HoldLast => "hold-last",
+            ModelKind::Linear => "linear",
+            ModelKind::Mlp => "mlp",
+            ModelKind::Lstm => "lstm",
+            ModelKind::NriMlp => "nri-mlp",
+            ModelKind::NriRnn => "nri-rnn",
+        }
+    }
+
+    /// The name as the thesis prints it (`LINEAR`, `NRI-rnn`, …).
+    pub fn display(self) -> &'static str {
+        match self {
+            ModelKind::HoldLast => "hold-last (reference)",
+            ModelKind::Linear => "LINEAR",
+            ModelKind::Mlp => "MLP",
+            ModelKind::Lstm => "LSTM",
+            ModelKind::NriMlp => "NRI-mlp",
+            ModelKind::NriRnn => "NRI-rnn",
+        }
+    }
+
+    /// Parses [`ModelKind::name`].
+    pub fn parse(name: &str) -> Option<Self> {
+        ALL_KINDS.into_iter().find(|k| k.name() == name)
+    }
+
+    /// Whether the model infers a graph (NRI).
+    pub fn is_nri(self) -> bool {
+        matches!(self, ModelKind::NriMlp | ModelKind::NriRnn)
+    }
+
+    /// Whether the model is trained (everything but the reference).
+    pub fn is_trained(self) -> bool {
+        self != ModelKind::HoldLast
+    }
+}
+
+/// One model configuration of an experiment.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct ModelSpec {
+    /// The family.
+    pub kind: ModelKind,
+    /// NRI only: decode on the ground-truth graph and train the encoder on it.
+    pub supervised: bool,
+    /// NRI only: number of edge types K (0 for other models).
+    pub edge_types: usize,
+    /// Steps the model is trained to predict (0 for the untrained reference).
+    pub prediction_steps: usize,
+}
+
+impl ModelSpec {
+    /// A canonical spec: non-NRI models ignore supervision and edge types, the reference also
+    /// the prediction step (so equal models get equal keys).
+    pub fn new(
+        kind: ModelKind,
+        supervised: bool,
+        edge_types: usize,
+        prediction_steps: usize,
+    ) -> Self {
+        let nri = kind.is_nri();
+        Self {
+            kind,
+            supervised: nri && supervised,
+            edge_types: if nri { edge_types } else { 0 },
+            prediction_steps: if kind.is_trained() {
+                prediction_steps
+            } else {
+                0
+            },
+        }
+    }
+
+    /// Report label, e.g. `NRI-rnn, unsupervised, d=2, ps=10`.
+    pub fn label(&self) -> String {
+        let mut s = self.kind.display().to_string();
+        if self.kind.is_nri() {
+            s.push_str(if self.supervised {
+                ", supervised"
+            } else {
+                ", unsupervised"
+            });
+            s.push_str(&format!(", d={}", self.edge_types));
+        }
+        if self.kind.is_trained() {
+            s.push_str(&format!(", ps={}", self.prediction_steps));
+        }
+        s
+    }
+
+    /// File-name slug, e.g. `nri-rnn-unsup-k2-ps10`.
+    pub fn slug(&self) -> String {
+        let mut s = self.kind.name().to_string();
+        if self.kind.is_nri() {
+            s.push_str(if self.supervised { "-sup" } else { "-unsup" });
+            s.push_str(&format!("-k{}", self.edge_types));
+        }
+        if self.kind.is_trained() {
+            s.push_str(&format!("-ps{}", self.prediction_steps));
+        }
+        s
+    }
+}
+
+/// Edge-type probabilities `[B, E, K]` (row-major) in NRI edge order: edge `e = (i, j)`,
+/// `i ≠ j`, row-major over receivers `i` then senders `j`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EdgeProbabilities {
+    /// B.
+    pub batch: usize,
+    /// E = N(N − 1).
+    pub edges: usize,
+    /// K.
+    pub types: usize,
+    /// `batch · edges · types` values.
+    pub data: Vec<f32>,
+}
+
+/// A trained model as the suite sees it.
+pub trait TrainedModel: ForwardModel + Send + Sync {
+    /// Edge-type probabilities of the graph the model infers for each batch item, or `None`
+    /// for models without a graph.
+    fn edge_probabilities(
+        &self,
+        input: &ForecastInput,
+    ) -> Option<std::result::Result<EdgeProbabilities, ModelError>> {
+        let _ = input;
+        None
+    }
+
+    /// Writes the model's files into `dir` (created by the caller).
+    fn save(&self, dir: &Path) -> Result<()>;
+}
+
+impl TrainedModel for HoldLast {
+    fn save(&self, _dir: &Path) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// What a training run did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitSummary {
+    /// Epochs trained (0 for the reference).
+    pub epochs_done: usize,
+    /// Epoch (0-based) whose parameters were kept.
+    pub best_epoch: Option<usize>,
+    /// Its validation loss.
+    pub best_valid: Option<f64>,
+    /// Whether early stopping ended training.
+    pub stopped_early: bool,
+    /// Wall time of the training (not part of any key).
+    pub seconds: f64,
+}
+
+/// Everything a family needs to train one model.
+#[derive(Debug)]
+pub struct FitRequest<'a> {
+    /// What to train.
+    pub spec: &'a ModelSpec,
+    /// The family's settings (`None` only for the reference).
+    pub settings: Option<&'a FamilySettings>,
+    /// Training split (normalised).
+    pub train: &'a Dataset,
+    /// Validation split (normalised, same normalisation).
+    pub valid: &'a Dataset,
+    /// Training windows (horizon = the prediction step, encoder window for NRI).
+    pub windows: &'a WindowSpec,
+    /// Training seed.
+    pub seed: u64,
+    /// Directory for checkpoints (a resumed training continues from them).
+    pub dir: &'a Path,
+    /// Per-training progress bar (length and position are set by the family).
+    pub progress: &'a ProgressBar,
+}
+
+/// Whether `kind` can be trained and loaded in this build; `Err` holds the reason.
+pub fn available(kind: ModelKind) -> std::result::Result<(), String> {
+    match kind {
+        ModelKind::HoldLast => Ok(()),
+        ModelKind::Linear | ModelKind::Mlp | ModelKind::Lstm => Err(
+            "the baselines crate (smg-baselines) is not part of this build at this revision".into(),
+        ),
+        ModelKind::NriMlp | ModelKind::NriRnn => {
+            Err("the NRI crate (smg-gnn) is not part of this build at this revision".into())
+        }
+    }
+}
+
+fn unavailable(kind: ModelKind) -> ExpError {
+    ExpError::Unavailable {
+        model: kind.name().into(),
+        reason: available(kind).err().unwrap_or_default(),
+    }
+}
+
+/// Trains `req.spec`.
+pub fn fit(req: &FitRequest<'_>) -> Result<(Box<dyn TrainedModel>, FitSummary)> {
+    match req.spec.kind {
+        ModelKind::HoldLast => Ok((
+            Box::new(HoldLast),
+            FitSummary {
+                epochs_done: 0,
+                best_epoch: None,
+                best_valid: None,
+                stopped_early: false,
+                seconds: 0.0,
+            },
+        )),
+        kind => Err(unavailable(kind)),
+    }
+}
+
+/// Loads a model trained by [`fit`] and saved with [`TrainedModel::save`] into `dir`.
+pub fn load(spec: &ModelSpec, dir: &Path) -> Result<Box<dyn TrainedModel>> {
+    let _ = dir;
+    match spec.kind {
+        ModelKind::HoldLast => Ok(Box::new(HoldLast)),
+        kind => Err(unavailable(kind)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn specs_are_canonical_and_named() {
+        let a = ModelSpec::new(ModelKind::Mlp, true, 3, 10);
+        assert_eq!(a, ModelSpec::new(ModelKind::Mlp, false, 0, 10));
+        assert_eq!(a.slug(), "mlp-ps10");
+        let n = ModelSpec::new(ModelKind::NriRnn, false, 2, 10);
+        assert_eq!(n.slug(), "nri-rnn-unsup-k2-ps10");
+        assert_eq!(n.label(), "NRI-rnn, unsupervised, d=2, ps=10");
+        assert_eq!(
+            ModelSpec::new(ModelKind::HoldLast, true, 2, 10).slug(),
+            "hold-last"
+        );
+        for k in ALL_KINDS {
+            assert_eq!(ModelKind::parse(k.name()), Some(k));
+        }
+        assert!(available(ModelKind::HoldLast).is_ok());
+    }
+}

@@ -1,0 +1,538 @@
+//! The resumable runner: plans the (model, seed) cells of the selected experiments, trains
+//! each model configuration once, evaluates it on the test sets the experiments need, and
+//! stores everything under a key derived from the full configuration.
+//!
+//! ## Cell layout (under `<out>/<profile>/`)
+//! ```text
+//! data/<data-key>/{trainset,testset0..4}.smg, suite.json    generated once, reused
+//! cells/<model-slug>/seed<k>-<train-key>/
+//!     cell.json        the full configuration the key hashes (for humans)
+//!     model/           the family's checkpoint files (training resumes from them)
+//!     trained.json     written last after training: the cell is trained
+//!     eval-<set>.json  metrics on one test set, keyed by the evaluation configuration
+//! ```
+//! A model configuration used by several experiments (e.g. unsupervised NRI-rnn with ps = 10
+//! appears in all five) is trained once. Records are written atomically and carry their key;
+//! a record with another key (changed configuration) is ignored and recomputed, so an
+//! interrupted run resumes exactly where it stopped and a changed configuration retrains.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use smg_data::{FrameRange, WindowSpec};
+
+use crate::data::{SuiteData, TEST_SETS};
+use crate::error::{ExpError, Result};
+use crate::eval::{self, EvalMetrics};
+use crate::experiments::{ALL_EXPERIMENTS, Experiment};
+use crate::profile::{FamilySettings, Profile};
+use crate::registry::{self, FitRequest, FitSummary, ModelSpec};
+use crate::store;
+
+/// Version of the cell layout; part of every key.
+pub const CELL_SCHEMA: u32 = 1;
+
+/// How to run.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Results root; the run writes to `<out>/<profile name>/`.
+    pub out: PathBuf,
+    /// Seeds per cell (`None`: the profile's).
+    pub seeds: Option<usize>,
+    /// Run only these experiments (empty: all).
+    pub only: Vec<Experiment>,
+    /// Git revision of the code (stored in the report).
+    pub revision: String,
+    /// Versions of the code that produce data and models (e.g. git tree hashes per crate);
+    /// part of every key, so changed code recomputes.
+    pub code: BTreeMap<String, String>,
+    /// Draw progress bars (only on a terminal).
+    pub progress: bool,
+}
+
+/// What happened to a cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "kebab-case")]
+pub enum CellStatus {
+    /// Trained (or loaded) and evaluated.
+    Done,
+    /// Not run; the reason (e.g. the family is not in this build).
+    NotRun {
+        /// Why.
+        reason: String,
+    },
+    /// Training or evaluation failed.
+    Failed {
+        /// The error.
+        message: String,
+    },
+}
+
+/// One (model, seed) cell and its results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    /// The model.
+    pub spec: ModelSpec,
+    /// Seed index `k` (0-based).
+    pub seed_index: usize,
+    /// Training seed.
+    pub seed: u64,
+    /// The training key.
+    pub key: String,
+    /// Outcome.
+    pub status: CellStatus,
+    /// Trainable parameters.
+    pub params: Option<usize>,
+    /// Training summary.
+    pub fit: Option<FitSummary>,
+    /// Metrics per test set.
+    pub evals: BTreeMap<String, EvalMetrics>,
+    /// The experiments that use the cell.
+    pub experiments: BTreeSet<Experiment>,
+}
+
+/// Counts of work done by a run (to see what resuming skipped).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Work {
+    /// Models trained in this run.
+    pub trained: usize,
+    /// Trained models loaded from their cells.
+    pub loaded: usize,
+    /// Evaluations computed in this run.
+    pub evaluated: usize,
+    /// Evaluations read back from their cells.
+    pub reused: usize,
+    /// Cells not run.
+    pub not_run: usize,
+    /// Cells that failed.
+    pub failed: usize,
+}
+
+/// The outcome of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResults {
+    /// The profile as run (seeds overridden by the options).
+    pub profile: Profile,
+    /// Experiments run.
+    pub experiments: Vec<Experiment>,
+    /// Git revision.
+    pub revision: String,
+    /// Code versions in the keys.
+    pub code: BTreeMap<String, String>,
+    /// Data key.
+    pub data_key: String,
+    /// Every cell.
+    pub cells: Vec<CellResult>,
+    /// The ground-truth graph of the first Testset 0 sample (for Fig. 6.5).
+    pub truth_graph: Option<eval::GraphExample>,
+    /// Work done.
+    pub work: Work,
+}
+
+impl RunResults {
+    /// The cells of `spec`, ordered by seed.
+    pub fn cells_of(&self, spec: &ModelSpec) -> Vec<&CellResult> {
+        self.cells.iter().filter(|c| &c.spec == spec).collect()
+    }
+}
+
+#[derive(Serialize)]
+struct TrainKey<'a> {
+    schema: u32,
+    spec: &'a ModelSpec,
+    settings: Option<&'a FamilySettings>,
+    data: &'a str,
+    windows: &'a WindowSpec,
+    seed: u64,
+    code: &'a BTreeMap<String, String>,
+}
+
+#[derive(Serialize)]
+struct EvalKey<'a> {
+    train: &'a str,
+    set: &'a str,
+    windows: &'a WindowSpec,
+    batch: usize,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Trained {
+    fit: FitSummary,
+    params: usize,
+}
+
+/// The planned cells: each distinct model of the selected experiments × seeds (the untrained
+/// reference only once), with the union of the test sets its experiments need.
+pub fn plan(profile: &Profile, experiments: &[Experiment], seeds: usize) -> Vec<CellResult> {
+    let mut uses: BTreeMap<ModelSpec, BTreeSet<Experiment>> = BTreeMap::new();
+    let mut order: Vec<ModelSpec> = Vec::new();
+    for &e in experiments {
+        for row in e.rows(&profile.protocol) {
+            if !uses.contains_key(&row.spec) {
+                order.push(row.spec.clone());
+            }
+            uses.entry(row.spec).or_default().insert(e);
+        }
+    }
+    let mut cells = Vec::new();
+    for spec in order {
+        let n = if spec.kind.is_trained() { seeds } else { 1 };
+        for k in 0..n {
+            cells.push(CellResult {
+                spec: spec.clone(),
+                seed_index: k,
+                seed: profile.seed_base + k as u64,
+                key: String::new(),
+                status: CellStatus::NotRun {
+                    reason: "not run yet".into(),
+                },
+                params: None,
+                fit: None,
+                evals: BTreeMap::new(),
+                experiments: uses.get(&spec).cloned().unwrap_or_default(),
+            });
+        }
+    }
+    cells
+}
+
+fn sets_of(profile: &Profile, cell: &CellResult) -> Vec<&'static str> {
+    let mut s: BTreeSet<&'static str> = BTreeSet::new();
+    for &e in &cell.experiments {
+        for row in e.rows(&profile.protocol) {
+            if row.spec == cell.spec {
+                s.extend(row.sets.iter().copied());
+            }
+        }
+    }
+    TEST_SETS
+        .iter()
+        .copied()
+        .filter(|t| s.contains(t))
+        .collect()
+}
+
+/// Training windows of `spec`: context + prediction step, encoder frames `0 .. E`.
+pub fn train_spec(profile: &Profile, spec: &ModelSpec) -> WindowSpec {
+    let p = &profile.protocol;
+    WindowSpec {
+        context: p.context,
+        horizon: spec.prediction_steps.max(1),
+        first_start: 0,
+        stride: p.train_stride,
+        max_per_sample: p.train_windows_per_sample,
+        encoder: Some(FrameRange::new(0, p.encoder_frames)),
+    }
+}
+
+/// The evaluation windows of the profile.
+pub fn eval_windows(profile: &Profile) -> WindowSpec {
+    let p = &profile.protocol;
+    eval::eval_spec(
+        p.context,
+        p.eval_horizon,
+        p.eval_stride,
+        p.eval_windows_per_sample,
+        p.encoder_frames,
+    )
+}
+
+struct Ui {
+    multi: MultiProgress,
+    visible: bool,
+}
+
+impl Ui {
+    fn new(progress: bool) -> Self {
+        let visible = progress && std::io::stderr().is_terminal();
+        let target = if visible {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        };
+        Ui {
+            multi: MultiProgress::with_draw_target(target),
+            visible,
+        }
+    }
+
+    fn bar(&self, len: u64, template: &str) -> ProgressBar {
+        let bar = self.multi.add(ProgressBar::new(len));
+        if let Ok(style) = ProgressStyle::with_template(template) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar
+    }
+
+    fn line(&self, text: &str) {
+        if self.visible {
+            let _ = self.multi.println(text);
+        } else {
+            eprintln!("{text}");
+        }
+    }
+}
+
+/// Generates (or loads) the data and runs the experiments.
+pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
+    let root = opts.out.join(&profile.name);
+    let ui = Ui::new(opts.progress);
+    let bar = ui.bar(0, "data  {bar:30.cyan} {pos}/{len} samples {msg}");
+    let data = SuiteData::prepare(&profile.data, &root.join("data"), &opts.code, &bar)?;
+    bar.finish_and_clear();
+    run_with_data(profile, &data, opts)
+}
+
+/// Runs the experiments on prepared data (tests use small synthetic sets).
+pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> Result<RunResults> {
+    let mut profile = profile.clone();
+    if let Some(s) = opts.seeds {
+        if s == 0 {
+            return Err(ExpError::config("--seeds", "at least 1", 0));
+        }
+        profile.seeds = s;
+    }
+    profile.validate()?;
+    let experiments: Vec<Experiment> = if opts.only.is_empty() {
+        ALL_EXPERIMENTS.to_vec()
+    } else {
+        ALL_EXPERIMENTS
+            .into_iter()
+            .filter(|e| opts.only.contains(e))
+            .collect()
+    };
+    let root = opts.out.join(&profile.name);
+    let mut cells = plan(&profile, &experiments, profile.seeds);
+    let ui = Ui::new(opts.progress);
+    let runnable = cells
+        .iter()
+        .filter(|c| registry::available(c.spec.kind).is_ok())
+        .count();
+    let overall = ui.bar(
+        runnable as u64,
+        "cells {bar:30.green} {pos}/{len} [{elapsed_precise}] {msg}",
+    );
+    let mut work = Work::default();
+    let eval_spec = eval_windows(&profile);
+    let mut done = 0usize;
+    for cell in &mut cells {
+        if let Err(reason) = registry::available(cell.spec.kind) {
+            cell.status = CellStatus::NotRun { reason };
+            work.not_run += 1;
+            continue;
+        }
+        overall.set_message(format!("{} seed {}", cell.spec.label(), cell.seed_index));
+        let sets = sets_of(&profile, cell);
+        match run_cell(
+            &profile, data, cell, &sets, &eval_spec, &root, &opts.code, &ui, &mut work,
+        ) {
+            Ok(()) => cell.status = CellStatus::Done,
+            Err(e) => {
+                cell.status = CellStatus::Failed {
+                    message: e.to_string(),
+                };
+                work.failed += 1;
+            }
+        }
+        done += 1;
+        overall.inc(1);
+        ui.line(&summary_line(cell, done, runnable));
+    }
+    overall.finish_and_clear();
+    let truth_graph = data
+        .tests
+        .get(TEST_SETS[0])
+        .and_then(|ds| truth_graph(ds, &eval_spec));
+    Ok(RunResults {
+        profile,
+        experiments,
+        revision: opts.revision.clone(),
+        code: opts.code.clone(),
+        data_key: data.key.clone(),
+        cells,
+        truth_graph,
+        work,
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_cell(
+    profile: &Profile,
+    data: &SuiteData,
+    cell: &mut CellResult,
+    sets: &[&'static str],
+    eval_spec: &WindowSpec,
+    root: &Path,
+    code: &BTreeMap<String, String>,
+    ui: &Ui,
+    work: &mut Work,
+) -> Result<()> {
+    let settings = if cell.spec.kind.is_trained() {
+        Some(profile.family(cell.spec.kind)?)
+    } else {
+        None
+    };
+    let windows = train_spec(profile, &cell.spec);
+    let key_body = TrainKey {
+        schema: CELL_SCHEMA,
+        spec: &cell.spec,
+        settings,
+        data: &data.key,
+        windows: &windows,
+        seed: cell.seed,
+        code,
+    };
+    let key = store::config_key(&key_body)?;
+    cell.key = key.clone();
+    let dir = root
+        .join("cells")
+        .join(cell.spec.slug())
+        .join(format!("seed{}-{key}", cell.seed_index));
+    let model_dir = dir.join("model");
+    std::fs::create_dir_all(&model_dir)
+        .map_err(|e| ExpError::io("create directory", &model_dir, e))?;
+    store::write_json(
+        &dir.join("cell.json"),
+        &serde_json::json!({
+            "key": key,
+            "configuration": serde_json::to_value(&key_body).ok(),
+        }),
+    )?;
+    let trained_path = dir.join("trained.json");
+    let model = match store::read_record::<Trained>(&trained_path, &key)? {
+        Some(t) => {
+            work.loaded += 1;
+            cell.fit = Some(t.fit);
+            registry::load(&cell.spec, &model_dir)?
+        }
+        None => {
+            let bar = ui.bar(
+                0,
+                "train {bar:30.yellow} {pos}/{len} {msg} [{elapsed_precise}<{eta_precise}]",
+            );
+            bar.set_message(format!("{} seed {}", cell.spec.label(), cell.seed_index));
+            let t0 = Instant::now();
+            let req = FitRequest {
+                spec: &cell.spec,
+                settings,
+                train: &data.train,
+                valid: &data.valid,
+                windows: &windows,
+                seed: cell.seed,
+                dir: &model_dir,
+                progress: &bar,
+            };
+            let fitted = registry::fit(&req);
+            bar.finish_and_clear();
+            ui.multi.remove(&bar);
+            let (model, mut fit) = fitted?;
+            fit.seconds = t0.elapsed().as_secs_f64();
+            model.save(&model_dir)?;
+            store::write_record(
+                &trained_path,
+                &key,
+                &Trained {
+                    fit: fit.clone(),
+                    params: model.num_params(),
+                },
+            )?;
+            work.trained += 1;
+            cell.fit = Some(fit);
+            model
+        }
+    };
+    cell.params = Some(model.num_params());
+    for &set in sets {
+        let eval_key = store::config_key(&EvalKey {
+            train: &key,
+            set,
+            windows: eval_spec,
+            batch: profile.protocol.eval_batch,
+        })?;
+        let path = dir.join(format!("eval-{set}.json"));
+        let metrics = match store::read_record::<EvalMetrics>(&path, &eval_key)? {
+            Some(m) => {
+                work.reused += 1;
+                m
+            }
+            None => {
+                let m = eval::evaluate(
+                    model.as_ref(),
+                    data.test(set)?,
+                    eval_spec,
+                    profile.protocol.eval_batch,
+                    data.mm2_factor(),
+                )?;
+                store::write_record(&path, &eval_key, &m)?;
+                work.evaluated += 1;
+                m
+            }
+        };
+        cell.evals.insert(set.to_string(), metrics);
+    }
+    Ok(())
+}
+
+fn summary_line(cell: &CellResult, done: usize, total: usize) -> String {
+    let head = format!(
+        "[{done}/{total}] {} seed {}",
+        cell.spec.label(),
+        cell.seed_index
+    );
+    match &cell.status {
+        CellStatus::Done => {
+            let fit = cell
+                .fit
+                .as_ref()
+                .filter(|f| f.epochs_done > 0)
+                .map(|f| format!(", {} epochs in {:.1} s", f.epochs_done, f.seconds))
+                .unwrap_or_default();
+            let m = cell
+                .evals
+                .iter()
+                .next()
+                .and_then(|(set, m)| {
+                    let k = 10.min(m.horizon);
+                    m.mse_k(k).ok().map(|v| format!("; {set} MSE_{k} {v:.3e}"))
+                })
+                .unwrap_or_default();
+            format!("{head}: done ({} params{fit}{m})", cell.params.unwrap_or(0))
+        }
+        CellStatus::NotRun { reason } => format!("{head}: not run ({reason})"),
+        CellStatus::Failed { message } => format!("{head}: FAILED: {message}"),
+    }
+}
+
+/// The ground-truth graph of the first sample of `ds` (positions in mm).
+fn truth_graph(ds: &smg_data::Dataset, spec: &WindowSpec) -> Option<eval::GraphExample> {
+    let d = ds.dims();
+    let m = ds.sample_edges(0)?;
+    let truth = smg_metrics::matrix_to_edges(m, 1, d.nodes).ok()?;
+    let frame = spec.encoder.map_or(spec.context - 1, |r| r.end() - 1);
+    let mut pos: Vec<f32> = (0..d.nodes)
+        .flat_map(|n| ds.state_at(0, frame, n).to_vec())
+        .collect();
+    if let Some(nm) = ds.normalisation() {
+        nm.denormalise_state(&mut pos);
+    }
+    if d.state_dims < 2 {
+        return None;
+    }
+    Some(eval::GraphExample {
+        nodes: d.nodes,
+        positions: (0..d.nodes)
+            .map(|n| {
+                let p = &pos[n * d.state_dims..(n + 1) * d.state_dims];
+                [p[0], p[1], p.get(2).copied().unwrap_or(0.0)]
+            })
+            .collect(),
+        present: ds.sample_mask(0).to_vec(),
+        predicted: truth.clone(),
+        confidence: vec![1.0; truth.len()],
+        truth: Some(truth),
+    })
+}

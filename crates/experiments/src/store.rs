@@ -1,0 +1,133 @@
+//! Files of a run: atomic writes, JSON records with a header, and configuration keys.
+//!
+//! Every file the suite writes goes through [`write_atomic`] (temporary file, flush, rename), so
+//! an interrupted run leaves either the old file or the new one, never a torn one. JSON records
+//! written by [`write_record`] carry a `format` tag and a `key` (the hash of the configuration
+//! that produced them); [`read_record`] returns `None` for a missing file or a record of another
+//! key (stale), and an error for a corrupt one.
+
+use std::path::Path;
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::error::{ExpError, Result};
+
+/// Format tag of every record written by this crate.
+pub const RECORD_FORMAT: &str = "smg-experiments/record/v1";
+
+/// Writes `bytes` to `path` atomically (creating parent directories).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent()
+        && !parent.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(parent).map_err(|e| ExpError::io("create directory", parent, e))?;
+    }
+    smg_data::native::write_atomic(path, |f| {
+        use std::io::Write;
+        f.write_all(bytes)
+    })
+    .map_err(|e| ExpError::io("write", path, e))
+}
+
+/// Canonical JSON of `value` (object keys sorted, as `serde_json` maps are ordered).
+pub fn canonical_json<T: Serialize>(value: &T) -> Result<String> {
+    let v = serde_json::to_value(value).map_err(|e| ExpError::Corrupt {
+        path: "<configuration>".into(),
+        message: format!("cannot serialise: {e}"),
+    })?;
+    Ok(v.to_string())
+}
+
+/// The 16-hex-digit key of a configuration: FNV-1a 64 of its canonical JSON.
+pub fn config_key<T: Serialize>(value: &T) -> Result<String> {
+    Ok(format!(
+        "{:016x}",
+        smg_data::native::fnv1a64(canonical_json(value)?.as_bytes())
+    ))
+}
+
+#[derive(Serialize, serde::Deserialize)]
+struct Record<T> {
+    format: String,
+    key: String,
+    body: T,
+}
+
+/// Writes `body` as a JSON record stamped with `key`, atomically.
+pub fn write_record<T: Serialize>(path: &Path, key: &str, body: &T) -> Result<()> {
+    let rec = Record {
+        format: RECORD_FORMAT.to_string(),
+        key: key.to_string(),
+        body,
+    };
+    let text =
+        serde_json::to_string_pretty(&rec).map_err(|e| ExpError::io("serialise", path, e))?;
+    write_atomic(path, text.as_bytes())
+}
+
+/// Reads a record: `Ok(None)` if the file does not exist or was written for another key.
+pub fn read_record<T: DeserializeOwned>(path: &Path, key: &str) -> Result<Option<T>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(ExpError::io("read", path, e)),
+    };
+    let rec: Record<serde_json::Value> =
+        serde_json::from_str(&text).map_err(|e| ExpError::Corrupt {
+            path: path.to_path_buf(),
+            message: format!("not a record of this suite: {e}"),
+        })?;
+    if rec.format != RECORD_FORMAT {
+        return Err(ExpError::Corrupt {
+            path: path.to_path_buf(),
+            message: format!("format `{}`, expected `{RECORD_FORMAT}`", rec.format),
+        });
+    }
+    if rec.key != key {
+        return Ok(None);
+    }
+    serde_json::from_value(rec.body)
+        .map(Some)
+        .map_err(|e| ExpError::Corrupt {
+            path: path.to_path_buf(),
+            message: format!("record body: {e}"),
+        })
+}
+
+/// Writes a JSON value pretty-printed, atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text =
+        serde_json::to_string_pretty(value).map_err(|e| ExpError::io("serialise", path, e))?;
+    write_atomic(path, format!("{text}\n").as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_are_canonical_and_records_check_their_key() {
+        let a = serde_json::json!({"b": 1, "a": [1, 2]});
+        let b = serde_json::json!({"a": [1, 2], "b": 1});
+        assert_eq!(config_key(&a).unwrap(), config_key(&b).unwrap());
+        assert_ne!(
+            config_key(&a).unwrap(),
+            config_key(&serde_json::json!({"a": [2, 1], "b": 1})).unwrap()
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x/y.json");
+        assert!(read_record::<u32>(&p, "k").unwrap().is_none());
+        write_record(&p, "k", &7u32).unwrap();
+        assert_eq!(read_record::<u32>(&p, "k").unwrap(), Some(7));
+        assert_eq!(read_record::<u32>(&p, "other").unwrap(), None);
+        std::fs::write(&p, "{ torn").unwrap();
+        assert!(matches!(
+            read_record::<u32>(&p, "k"),
+            Err(ExpError::Corrupt { .. })
+        ));
+        // no temporary files are left behind
+        let names: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().collect();
+        assert_eq!(names.len(), 1);
+    }
+}

@@ -1,0 +1,228 @@
+//! Cache, resume, report and regression logic on tiny synthetic cells (seconds).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use smg_experiments::data::{SuiteData, TEST_SETS};
+use smg_experiments::profile::Profile;
+use smg_experiments::regress::{self, ClaimStatus, Fixture, Tolerances};
+use smg_experiments::runner::{self, CellStatus, RunOptions};
+use smg_experiments::{ExpError, report, synthetic};
+
+fn profile(eval_stride: usize) -> Profile {
+    Profile::from_toml(
+        &format!(
+            r#"
+name = "unit"
+seeds = 2
+[data]
+valid_every = 4
+[protocol]
+context = 10
+encoder_frames = 10
+train_stride = 10
+eval_stride = {eval_stride}
+eval_horizon = 12
+eval_batch = 7
+prediction_steps = 10
+prediction_step_sweep = [5, 10]
+edge_type_sweep = [2, 3]
+[models.mlp]
+hidden = 8
+epochs = 1
+batch_size = 4
+lr = 1e-3
+"#
+        ),
+        Path::new("unit.toml"),
+    )
+    .unwrap()
+}
+
+fn data(p: &Profile) -> SuiteData {
+    let tests: BTreeMap<String, _> = TEST_SETS
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            (
+                t.to_string(),
+                synthetic::hand_like(6, 100, 10 + i as u64).unwrap(),
+            )
+        })
+        .collect();
+    SuiteData::from_sets(
+        "synthetic".into(),
+        &p.data,
+        synthetic::hand_like(12, 100, 0).unwrap(),
+        tests,
+    )
+    .unwrap()
+}
+
+fn opts(out: &Path) -> RunOptions {
+    RunOptions {
+        out: out.to_path_buf(),
+        revision: "test".into(),
+        ..RunOptions::default()
+    }
+}
+
+#[test]
+fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let d = data(&p);
+    let first = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!(first.work.trained, 1); // the reference, through the same cell path
+    assert_eq!(first.work.evaluated, 5);
+    assert!(first.work.not_run > 0);
+    let again = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!((again.work.trained, again.work.loaded), (0, 1));
+    assert_eq!((again.work.evaluated, again.work.reused), (0, 5));
+    assert_eq!(regress::collect(&first), regress::collect(&again));
+
+    // An interrupted run: one evaluation record is missing -> only it is recomputed.
+    let cell = first
+        .cells
+        .iter()
+        .find(|c| c.status == CellStatus::Done)
+        .unwrap();
+    let cell_dir = dir
+        .path()
+        .join("unit/cells")
+        .join(cell.spec.slug())
+        .join(format!("seed0-{}", cell.key));
+    std::fs::remove_file(cell_dir.join("eval-testset3.json")).unwrap();
+    let resumed = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!((resumed.work.evaluated, resumed.work.reused), (1, 4));
+    assert_eq!(regress::collect(&first), regress::collect(&resumed));
+
+    // A changed evaluation protocol re-evaluates everything.
+    let changed = runner::run_with_data(&profile(5), &d, &opts(dir.path())).unwrap();
+    assert_eq!(changed.work.evaluated, 5);
+    assert_ne!(regress::collect(&first), regress::collect(&changed));
+
+    // Changed data (another key) retrains.
+    let mut d2 = d.clone();
+    d2.key = "other".into();
+    let retrained = runner::run_with_data(&p, &d2, &opts(dir.path())).unwrap();
+    assert_eq!(retrained.work.trained, 1);
+
+    // A damaged record is an error naming the file, never silently used.
+    std::fs::write(cell_dir.join("eval-testset1.json"), "{ torn").unwrap();
+    let err = runner::run_with_data(&p, &d, &opts(dir.path()))
+        .map(|r| {
+            r.cells
+                .iter()
+                .find_map(|c| match &c.status {
+                    CellStatus::Failed { message } => Some(message.clone()),
+                    _ => None,
+                })
+                .unwrap_or_default()
+        })
+        .unwrap();
+    assert!(err.contains("eval-testset1.json"), "{err}");
+}
+
+#[test]
+fn runs_are_deterministic_and_only_selects_experiments() {
+    let p = profile(20);
+    let d = data(&p);
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let ra = runner::run_with_data(&p, &d, &opts(a.path())).unwrap();
+    let rb = runner::run_with_data(&p, &d, &opts(b.path())).unwrap();
+    let (ma, mb) = (regress::collect(&ra), regress::collect(&rb));
+    assert!(!ma.is_empty());
+    for (k, v) in &ma {
+        assert_eq!(v.to_bits(), mb[k].to_bits(), "{k}");
+    }
+    let mut o = opts(a.path());
+    o.only = vec![smg_experiments::experiments::Experiment::Connectivity];
+    let only = runner::run_with_data(&p, &d, &o).unwrap();
+    assert!(only.cells.iter().all(|c| c.spec.kind.is_nri()));
+    o.seeds = Some(0);
+    assert!(matches!(
+        runner::run_with_data(&p, &d, &o),
+        Err(ExpError::Config { .. })
+    ));
+}
+
+#[test]
+fn report_has_every_table_marks_missing_rows_and_draws_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let res = runner::run_with_data(&p, &data(&p), &opts(dir.path())).unwrap();
+    let out = dir.path().join("unit");
+    let md = std::fs::read_to_string(report::write(&res, &out).unwrap()).unwrap();
+    for t in [
+        "Table 6.1",
+        "Table 6.2",
+        "Table 6.3",
+        "Fig. 6.3",
+        "Fig. 6.4",
+        "Fig. 6.6",
+    ] {
+        assert!(md.contains(t), "{t} missing");
+    }
+    assert!(md.contains("not run"));
+    assert!(md.contains("7.987e-4")); // thesis LINEAR MSE_5 alongside
+    assert!(md.contains("git revision: `test`"));
+    for id in [
+        "table6_1", "fig6_3", "fig6_4", "table6_2", "fig6_6", "table6_3",
+    ] {
+        let csv = std::fs::read_to_string(out.join(format!("tables/{id}.csv"))).unwrap();
+        assert!(csv.lines().count() >= 2, "{id}");
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(format!("tables/{id}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(json["id"], id);
+    }
+    for f in ["fig6_3", "fig6_4", "fig6_5"] {
+        let svg = std::fs::read_to_string(out.join(format!("figures/{f}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("</svg>"), "{f}");
+    }
+    let g = std::fs::read_to_string(out.join("figures/fig6_5.svg")).unwrap();
+    assert!(g.matches("<circle").count() >= 12, "12 nodes drawn");
+    assert!(!out.join("figures/fig6_6.svg").exists()); // NRI not in this build: not faked
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["revision"], "test");
+    assert_eq!(cfg["profile"]["protocol"]["context"], 10);
+}
+
+#[test]
+fn regression_names_the_metric_that_moved() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let res = runner::run_with_data(&p, &data(&p), &opts(dir.path())).unwrap();
+    let metrics = regress::collect(&res);
+    let fixture = Fixture {
+        profile: "unit".into(),
+        revision: "test".into(),
+        tolerances: Tolerances::default(),
+        metrics: metrics.clone(),
+    };
+    assert!(regress::compare(&fixture, &metrics).is_empty());
+    let path = dir.path().join("fixture.json");
+    fixture.save(&path).unwrap();
+    assert_eq!(Fixture::load(&path).unwrap(), fixture);
+
+    let name = "hold-last/seed0/testset0/mse_10";
+    let mut moved = metrics.clone();
+    *moved.get_mut(name).unwrap() *= 1.001;
+    let bad = regress::compare(&fixture, &moved);
+    assert_eq!(bad.len(), 1);
+    assert!(bad[0].starts_with(name), "{bad:?}");
+    let mut missing = metrics.clone();
+    missing.remove(name);
+    missing.insert("new/metric".into(), 1.0);
+    let bad = regress::compare(&fixture, &missing);
+    assert_eq!(bad.len(), 2, "{bad:?}");
+
+    let claims = regress::claims(&res);
+    let sanity = &claims[0];
+    assert_eq!(sanity.status, ClaimStatus::Pass, "{sanity:?}");
+    assert!(claims.iter().any(|c| c.status == ClaimStatus::Skipped));
+}
