@@ -205,6 +205,9 @@ pub struct FitReport {
     pub ridge: Option<RidgeReport>,
     /// The gradient training (MLP, LSTM, refined LINEAR).
     pub train: Option<TrainReport>,
+    /// LINEAR with refinement: whether the refined parameters were kept (`false`: the
+    /// closed-form solution had the lower validation roll-out MSE and was restored).
+    pub refinement_kept: Option<bool>,
     /// Training windows (or least-squares rows for an unrefined LINEAR).
     pub train_windows: usize,
     /// Validation windows.

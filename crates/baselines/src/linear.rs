@@ -34,7 +34,9 @@ pub struct LinearConfig {
     pub ridges: Vec<f64>,
     /// Validation windows on which the ridge is chosen (roll-out MSE over their horizon).
     pub selection: Windows,
-    /// Optional refinement of the closed-form solution by training through the roll-out.
+    /// Optional refinement of the closed-form solution by training through the roll-out
+    /// (initialised at the closed-form solution; kept only if its best validation roll-out MSE
+    /// beats the closed-form solution's on the same windows).
     pub refine: Option<TrainSettings>,
 }
 
@@ -185,8 +187,22 @@ impl LinearModel {
             chosen,
             chosen_valid_mse: chosen_mse,
         };
+        let mut refinement_kept = None;
         let (train_report, train_windows, valid_windows) = match &config.refine {
             Some(settings) => {
+                // The closed-form solution's error on the refinement's validation windows:
+                // refinement is kept only if it beats it.
+                let rspec = settings.windows.spec(config.input.context_needed(dims));
+                let rwindows = rspec.windows(valid)?;
+                let closed = rollout_mse(
+                    &model.net,
+                    &model.store,
+                    &mut session,
+                    valid,
+                    &rspec,
+                    &rwindows,
+                    CHUNK,
+                )?;
                 let hash = model.arch_hash();
                 let (r, tw, vw) = train_rollout(
                     &model.net,
@@ -199,6 +215,11 @@ impl LinearModel {
                     hash,
                     CHUNK,
                 )?;
+                let kept = r.best_valid < closed;
+                if !kept && r.finished {
+                    model.set_solution(&w);
+                }
+                refinement_kept = Some(kept || !r.finished);
                 (Some(r), tw, vw)
             }
             None => (None, normal.rows, windows.len()),
@@ -206,6 +227,7 @@ impl LinearModel {
         let report = FitReport {
             ridge: Some(ridge),
             train: train_report,
+            refinement_kept,
             train_windows,
             valid_windows,
             num_params: model.num_params(),

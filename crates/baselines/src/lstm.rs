@@ -396,6 +396,7 @@ impl LstmModel {
         let report = FitReport {
             ridge: None,
             train: Some(report),
+            refinement_kept: None,
             train_windows: tw,
             valid_windows: vw,
             num_params: model.num_params(),

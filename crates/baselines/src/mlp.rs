@@ -119,6 +119,7 @@ impl MlpModel {
         let report = FitReport {
             ridge: None,
             train: Some(report),
+            refinement_kept: None,
             train_windows: tw,
             valid_windows: vw,
             num_params: model.num_params(),

@@ -1,0 +1,214 @@
+//! The ForwardModel contract for every baseline: action alignment and causality, absent
+//! nodes, shapes, units, and parameter counts at the thesis' sizes.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use smg_baselines::{
+    FlatInput, LinearConfig, LinearModel, LstmConfig, LstmModel, LstmVariant, MlpConfig, MlpModel,
+    ModelDims,
+};
+use smg_data::{ForecastInput, ForwardModel, Units, WindowSpec};
+
+const HAND: ModelDims = ModelDims {
+    nodes: 12,
+    state_dims: 3,
+    action_dims: 4,
+};
+
+fn small_lstm(variant: LstmVariant) -> LstmConfig {
+    LstmConfig {
+        variant,
+        hidden: 16,
+        joint_hidden: Some(32),
+        burn_in: 6,
+        ..LstmConfig::default()
+    }
+}
+
+fn models() -> Vec<Box<dyn ForwardModel>> {
+    let u = Units::Normalised;
+    let mlp = MlpConfig {
+        hidden: vec![32, 32],
+        ..MlpConfig::default()
+    };
+    vec![
+        Box::new(LinearModel::new(&LinearConfig::default(), HAND, u, 3).unwrap()),
+        Box::new(MlpModel::new(&mlp, HAND, u).unwrap()),
+        Box::new(LstmModel::new(&small_lstm(LstmVariant::Single), HAND, u).unwrap()),
+        Box::new(LstmModel::new(&small_lstm(LstmVariant::Joint), HAND, u).unwrap()),
+    ]
+}
+
+fn hand_input(context: usize, horizon: usize) -> ForecastInput {
+    let data = common::soft_hand(2, 40);
+    let spec = WindowSpec {
+        stride: 5,
+        ..WindowSpec::new(context, horizon)
+    };
+    common::batch(&data, &spec).input
+}
+
+fn step_diff(a: &smg_data::StateTensor, b: &smg_data::StateTensor, h: usize) -> f32 {
+    let mut m = 0.0f32;
+    for bi in 0..a.shape.batch {
+        for n in 0..a.shape.nodes {
+            for (x, y) in a.at(bi, h, n).iter().zip(b.at(bi, h, n)) {
+                m = m.max((x - y).abs());
+            }
+        }
+    }
+    m
+}
+
+#[test]
+fn step_h_is_driven_by_step_actions_h_and_nothing_later() {
+    let input = hand_input(10, 6);
+    for model in models() {
+        let base = model.predict(&input).unwrap();
+        input.check_prediction(model.name(), &base).unwrap();
+        for h0 in [0, 3] {
+            let mut pert = input.clone();
+            for b in 0..pert.batch() {
+                let o = pert.step_actions.shape.offset(b, h0);
+                for v in &mut pert.step_actions.data[o..o + 4] {
+                    *v += 0.5;
+                }
+            }
+            let p = model.predict(&pert).unwrap();
+            for h in 0..h0 {
+                assert_eq!(
+                    step_diff(&base, &p, h),
+                    0.0,
+                    "{}: step {h} saw action {h0}",
+                    model.name()
+                );
+            }
+            assert!(
+                step_diff(&base, &p, h0) > 1e-6,
+                "{}: step {h0} ignores its action",
+                model.name()
+            );
+        }
+        // Context actions before the last frame are history, the last one is step_actions[0]:
+        // changing the last context action alone changes nothing.
+        let mut pert = input.clone();
+        let c = pert.context_len();
+        for b in 0..pert.batch() {
+            let o = pert.context.actions.shape.offset(b, c - 1);
+            for v in &mut pert.context.actions.data[o..o + 4] {
+                *v += 0.5;
+            }
+        }
+        assert_eq!(model.predict(&pert).unwrap(), base, "{}", model.name());
+    }
+}
+
+#[test]
+fn absent_nodes_do_not_influence_present_ones() {
+    let mut input = hand_input(10, 4);
+    // Mark the fourth finger (nodes 9..12) absent; its state is whatever was there.
+    for b in 0..input.batch() {
+        for n in 9..12 {
+            input.mask[b * 12 + n] = false;
+        }
+    }
+    for model in models() {
+        let base = model.predict(&input).unwrap();
+        let mut pert = input.clone();
+        for b in 0..pert.batch() {
+            for t in 0..pert.context_len() {
+                for n in 9..12 {
+                    for v in pert.context.state.at_mut(b, t, n) {
+                        *v = 123.0;
+                    }
+                }
+            }
+        }
+        let p = model.predict(&pert).unwrap();
+        for b in 0..p.shape.batch {
+            for t in 0..p.shape.frames {
+                for n in 0..9 {
+                    assert_eq!(p.at(b, t, n), base.at(b, t, n), "{}", model.name());
+                }
+                for n in 9..12 {
+                    assert!(p.at(b, t, n).iter().all(|&v| v == 0.0), "{}", model.name());
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn parameter_counts_at_the_thesis_sizes() {
+    let u = Units::Normalised;
+    let lin = LinearModel::new(&LinearConfig::default(), HAND, u, 0).unwrap();
+    assert_eq!(FlatInput::default().in_features(HAND), 204);
+    assert_eq!(lin.num_params(), 204 * 36 + 36); // 7,380
+    let mlp = MlpModel::new(&MlpConfig::default(), HAND, u).unwrap();
+    assert_eq!(mlp.num_params(), 127_524);
+    let lstm = LstmModel::new(&LstmConfig::default(), HAND, u).unwrap();
+    let h = 256;
+    let single = (7 * h + h) + (h * h + h) + 2 * 4 * h * (h + h + 2) + (h * h + h) + (h * 3 + 3);
+    assert_eq!(single, 1_187_075);
+    assert_eq!(lstm.num_params(), single);
+    // Joint (NRI `RecurrentBaseline` widened to 12 nodes: LSTM of 12·256 = 3072).
+    let joint_cfg = LstmConfig {
+        variant: LstmVariant::Joint,
+        ..LstmConfig::default()
+    };
+    let joint = LstmModel::new(&joint_cfg, HAND, u).unwrap();
+    let j = 12 * h;
+    let expect = (7 * h + h) + (h * h + h) + 2 * 4 * j * (j + j + 2) + (j * j + j) + (j * 36 + 36);
+    assert_eq!(joint.num_params(), expect);
+    assert_eq!(expect, 160_662_820);
+}
+
+#[test]
+fn shapes_units_and_node_counts() {
+    let input = hand_input(10, 3);
+    // The single LSTM works on any number of nodes (per-node shared parameters).
+    let lstm = LstmModel::new(&small_lstm(LstmVariant::Single), HAND, Units::Normalised).unwrap();
+    let six = common::soft_hand(1, 20);
+    let six_input = {
+        let spec = WindowSpec::new(8, 3);
+        let b = common::batch(&six, &spec).input;
+        // Keep the first 6 nodes only.
+        let mut st = b.context.state.clone();
+        st.shape.nodes = 6;
+        st.data = (0..8)
+            .flat_map(|t| b.context.state.frame(0, t)[..18].to_vec())
+            .collect();
+        ForecastInput {
+            context: smg_data::FrameBlock {
+                state: st,
+                actions: b.context.actions.clone(),
+            },
+            mask: vec![true; 6],
+            edges: None,
+            ..b
+        }
+    };
+    let p = lstm.predict(&six_input).unwrap();
+    assert_eq!(p.shape.nodes, 6);
+    // The flat models and the joint LSTM are built for N = 12.
+    for model in models() {
+        if model.name() == "lstm" && model.num_params() == lstm.num_params() {
+            continue;
+        }
+        let err = model.predict(&six_input).unwrap_err();
+        assert!(err.to_string().contains("nodes"), "{}: {err}", model.name());
+    }
+    // Units must match the training units.
+    let mut orig = input.clone();
+    orig.units = Units::Original;
+    for model in models() {
+        let err = model.predict(&orig).unwrap_err();
+        assert!(err.to_string().contains("units"), "{err}");
+    }
+    // Wrong action dims.
+    let mut bad = input.clone();
+    bad.context.actions.shape.dims = 3;
+    assert!(models()[1].predict(&bad).is_err());
+}
