@@ -85,14 +85,13 @@ pub(crate) fn row_broadcast<T: Scalar>(
     }
 }
 
-#[inline]
+/// `1/(1 + e^−x)` without overflow: with `e = e^−|x|`, `1/(1 + e)` for `x ≥ 0` and
+/// `e/(1 + e)` otherwise; both are computed and one selected, so loops vectorise.
+#[inline(always)]
 pub(crate) fn sigmoid<T: Scalar>(x: T) -> T {
-    if x >= T::ZERO {
-        T::ONE / (T::ONE + (-x).exp())
-    } else {
-        let e = x.exp();
-        e / (T::ONE + e)
-    }
+    let e = (-x.abs()).exp();
+    let inv = T::ONE / (T::ONE + e);
+    if x >= T::ZERO { inv } else { e * inv }
 }
 
 /// Column-wise softmax (or log-softmax), subtracting the column maximum first.

@@ -64,7 +64,7 @@ pub use gradcheck::{
     GradcheckError, GradcheckOptions, GradcheckReport, gradcheck, project_to_scalar, random_mat,
 };
 pub use grads::{Gradients, ParamId};
-pub use scalar::Scalar;
+pub use scalar::{Scalar, exp_f32, tanh_f32};
 pub use tape::{Tape, TapeMemory, Var};
 
 /// How matrix products inside tape operations use threads.

@@ -2,6 +2,11 @@
 //!
 //! Models run in `f32`; gradient checks run the same code in `f64`, where central differences are
 //! accurate to ~1e-8 and a tolerance of 1e-6 is meaningful. Both implement [`Scalar`].
+//!
+//! For `f32`, `exp` and `tanh` are branch-free polynomial implementations ([`exp_f32`],
+//! [`tanh_f32`], accurate to about one ulp and 1e−7 absolute) instead of libm calls, so that
+//! elementwise kernels vectorise; on NRI-sized models libm's scalar `expf`/`tanhf` otherwise
+//! take more time than the matrix products. `f64` uses the standard library.
 
 use std::fmt::{Debug, Display};
 
@@ -43,7 +48,7 @@ pub trait Scalar:
 }
 
 macro_rules! impl_scalar {
-    ($t:ty) => {
+    ($t:ty, $exp:ident, $tanh:ident) => {
         impl Scalar for $t {
             #[inline(always)]
             fn from_f64(x: f64) -> Self {
@@ -55,7 +60,7 @@ macro_rules! impl_scalar {
             }
             #[inline(always)]
             fn exp(self) -> Self {
-                <$t>::exp(self)
+                $exp(self)
             }
             #[inline(always)]
             fn ln(self) -> Self {
@@ -63,7 +68,7 @@ macro_rules! impl_scalar {
             }
             #[inline(always)]
             fn tanh(self) -> Self {
-                <$t>::tanh(self)
+                $tanh(self)
             }
             #[inline(always)]
             fn sqrt(self) -> Self {
@@ -88,5 +93,53 @@ macro_rules! impl_scalar {
     };
 }
 
-impl_scalar!(f32);
-impl_scalar!(f64);
+impl_scalar!(f64, exp_std, tanh_std);
+impl_scalar!(f32, exp_f32, tanh_f32);
+
+#[inline(always)]
+fn exp_std(x: f64) -> f64 {
+    x.exp()
+}
+
+#[inline(always)]
+fn tanh_std(x: f64) -> f64 {
+    x.tanh()
+}
+
+/// `e^x` in `f32` without a libm call, so that loops over it vectorise: range reduction
+/// `x = k·ln 2 + r`, `|r| ≤ ln 2 / 2`, a degree-6 Taylor polynomial for `e^r` (truncation
+/// error `r⁷/7! ≤ 1.2e−7`, about one ulp), and `2^k` built from the exponent bits. Inputs are
+/// clamped to `[−87.3, 88.3]` (outputs ≈ 1.2e−38 … 2.1e38, so no overflow to ∞ or denormals);
+/// NaN propagates.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // Round to nearest with the 1.5·2²³ trick: plain arithmetic, so it vectorises without
+    // SSE4.1's `roundps` (a `floor` call would go to libm).
+    const SHIFT: f32 = 12_582_912.0;
+    let x = x.clamp(-87.3, 88.3);
+    let k = (x * LOG2E + SHIFT) - SHIFT;
+    let r = x - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let bits = ((k as i32 + 127) as u32) << 23;
+    p * f32::from_bits(bits)
+}
+
+/// `tanh x` in `f32` without a libm call: an odd Taylor polynomial for `|x| < 0.3` (error
+/// `≤ 5e−8` relative) and `sign(x)·(1 − 2/(e^{2|x|} + 1))` with [`exp_f32`] elsewhere (absolute
+/// error ≈ 1e−7). Both branches are computed and one is selected, so loops vectorise.
+#[inline(always)]
+pub fn tanh_f32(x: f32) -> f32 {
+    let a = x.abs();
+    let x2 = x * x;
+    let small =
+        x + x * x2 * (-1.0 / 3.0 + x2 * (2.0 / 15.0 + x2 * (-17.0 / 315.0 + x2 * (62.0 / 2835.0))));
+    let e = exp_f32(2.0 * a);
+    let large = (1.0 - 2.0 / (e + 1.0)).copysign(x);
+    if a < 0.3 { small } else { large }
+}

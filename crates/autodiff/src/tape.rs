@@ -168,6 +168,9 @@ pub struct TapeMemory {
 pub struct Tape<T: Scalar = f32> {
     pub(crate) nodes: Vec<Node<T>>,
     pub(crate) values: Vec<Mat<T>>,
+    /// Whether `values[i]` came from the pool (buffers handed in by the caller are dropped at
+    /// reset, not pooled, so the pool cannot grow step after step).
+    pooled: Vec<bool>,
     pub(crate) grads: Vec<Option<Mat<T>>>,
     pub(crate) lists: Vec<u32>,
     pub(crate) indices: Vec<usize>,
@@ -188,6 +191,7 @@ impl<T: Scalar> Tape<T> {
         Self {
             nodes: Vec::new(),
             values: Vec::new(),
+            pooled: Vec::new(),
             grads: Vec::new(),
             lists: Vec::new(),
             indices: Vec::new(),
@@ -204,8 +208,10 @@ impl<T: Scalar> Tape<T> {
     /// Forgets every recorded operation, returning all value and gradient buffers to the pool.
     /// Every `Var` created before is invalid afterwards.
     pub fn reset(&mut self) {
-        for m in self.values.drain(..) {
-            self.pool.give(m);
+        for (m, pooled) in self.values.drain(..).zip(self.pooled.drain(..)) {
+            if pooled {
+                self.pool.give(m);
+            }
         }
         for m in self.grads.drain(..).flatten() {
             self.pool.give(m);
@@ -248,6 +254,28 @@ impl<T: Scalar> Tape<T> {
         }
     }
 
+    /// Floating-point operations of the matrix products recorded since the last reset:
+    /// `(forward, backward)`, counting `2·m·n·k` per product and, for backward, one such
+    /// product per operand that takes a gradient. Elementwise work is not counted.
+    pub fn matmul_flops(&self) -> (u64, u64) {
+        let (mut fwd, mut bwd) = (0u64, 0u64);
+        for (i, node) in self.nodes.iter().enumerate() {
+            if let Op::MatMul { a, b, ta, .. } = node.op {
+                let out = &self.values[i];
+                let am = &self.values[a as usize];
+                let k = if ta { am.nrows() } else { am.ncols() };
+                let f = 2 * (out.nrows() * out.ncols() * k) as u64;
+                fwd += f;
+                if node.requires_grad {
+                    bwd += f
+                        * (self.nodes[a as usize].requires_grad as u64
+                            + self.nodes[b as usize].requires_grad as u64);
+                }
+            }
+        }
+        (fwd, bwd)
+    }
+
     // ----------------------------------------------------------------------------------------
     // Bookkeeping
     // ----------------------------------------------------------------------------------------
@@ -275,6 +303,10 @@ impl<T: Scalar> Tape<T> {
     }
 
     fn push(&mut self, op: Op<T>, value: Mat<T>, requires_grad: bool) -> Var {
+        self.push_value(op, value, requires_grad, true)
+    }
+
+    fn push_value(&mut self, op: Op<T>, value: Mat<T>, requires_grad: bool, pooled: bool) -> Var {
         let idx = u32::try_from(self.nodes.len()).unwrap_or_else(|_| {
             panic!("smg-autodiff: tape holds more than u32::MAX values; call reset()")
         });
@@ -283,6 +315,7 @@ impl<T: Scalar> Tape<T> {
             requires_grad: requires_grad && self.recording,
         });
         self.values.push(value);
+        self.pooled.push(pooled);
         Var {
             idx,
             generation: self.generation,
@@ -338,15 +371,17 @@ impl<T: Scalar> Tape<T> {
     // Leaves
     // ----------------------------------------------------------------------------------------
 
-    /// A leaf that takes gradients (read them with [`Tape::grad`] after backward).
+    /// A leaf that takes gradients (read them with [`Tape::grad`] after backward). The matrix
+    /// is moved onto the tape and dropped at [`Tape::reset`]; in a loop prefer
+    /// [`Tape::var_from`], which copies into a reused buffer.
     pub fn var(&mut self, value: Mat<T>) -> Var {
-        self.push(Op::Leaf { param: None }, value, true)
+        self.push_value(Op::Leaf { param: None }, value, true, false)
     }
 
     /// A leaf that takes gradients, copied from `value` into a pooled buffer.
     pub fn var_from(&mut self, value: &Mat<T>) -> Var {
         let m = self.copy_of(value);
-        self.var(m)
+        self.push(Op::Leaf { param: None }, m, true)
     }
 
     /// A parameter leaf: its value is copied in; after [`Tape::backward`] its gradient is
@@ -356,15 +391,17 @@ impl<T: Scalar> Tape<T> {
         self.push(Op::Leaf { param: Some(id) }, m, true)
     }
 
-    /// A constant (no gradient): data, masks, targets.
+    /// A constant (no gradient): data, masks, targets. The matrix is moved onto the tape and
+    /// dropped at [`Tape::reset`]; in a loop prefer [`Tape::constant_from`] or
+    /// [`Tape::constant_fn`], which use reused buffers.
     pub fn constant(&mut self, value: Mat<T>) -> Var {
-        self.push(Op::Constant, value, false)
+        self.push_value(Op::Constant, value, false, false)
     }
 
     /// A constant copied from `value` into a pooled buffer.
     pub fn constant_from(&mut self, value: &Mat<T>) -> Var {
         let m = self.copy_of(value);
-        self.constant(m)
+        self.push(Op::Constant, m, false)
     }
 
     /// A constant filled from a closure `f(row, col)`.
@@ -376,14 +413,14 @@ impl<T: Scalar> Tape<T> {
                 *x = f(i, j);
             }
         }
-        self.constant(m)
+        self.push(Op::Constant, m, false)
     }
 
     /// A constant filled with `x`.
     pub fn full(&mut self, r: usize, c: usize, x: T) -> Var {
         let mut m = self.alloc(r, c);
         kernels::fill(&mut m, x);
-        self.constant(m)
+        self.push(Op::Constant, m, false)
     }
 
     fn copy_of(&mut self, value: &Mat<T>) -> Mat<T> {
@@ -401,7 +438,7 @@ impl<T: Scalar> Tape<T> {
         let i = self.id(a);
         let mut m = self.alloc(self.val(i).nrows(), self.val(i).ncols());
         kernels::copy(&mut m, self.val(i));
-        self.constant(m)
+        self.push(Op::Constant, m, false)
     }
 
     /// Straight-through: the value of `forward`, the gradient of `grad_to`. Used for hard

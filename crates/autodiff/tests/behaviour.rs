@@ -165,7 +165,7 @@ fn sigmoid_is_finite_and_saturates() {
     let mut t = Tape::<f32>::new();
     let x = t.constant(Mat::from_fn(1, 2, |_, j| if j == 0 { -1e4 } else { 1e4 }));
     let s = t.sigmoid(x);
-    assert_eq!(t.value(s)[(0, 0)], 0.0);
+    assert!(t.value(s)[(0, 0)] >= 0.0 && t.value(s)[(0, 0)] < 1e-37);
     assert_eq!(t.value(s)[(0, 1)], 1.0);
 }
 
@@ -181,6 +181,9 @@ fn one_step(tape: &mut Tape<f32>, grads: &mut Gradients<f32>, w: &Mat<f32>, x: &
     let e = tape.concat_rows(&[e, e]);
     let n = tape.scatter_add_cols(e, &idx, 7);
     let n = tape.softmax(n);
+    // A matrix handed in by value every step must not accumulate in the pool.
+    let half = tape.constant(Mat::from_fn(1, 7, |_, _| 0.5));
+    let n = tape.mul_row(n, half);
     let loss = tape.sum(n);
     tape.backward(loss, grads);
     tape.scalar(loss)
@@ -347,4 +350,40 @@ fn shape_errors_name_the_op_and_shapes() {
         t.relu(a);
     });
     assert!(msg.contains("stale"), "{msg}");
+}
+
+#[test]
+fn fast_f32_exp_and_tanh_are_accurate() {
+    use smg_autodiff::{exp_f32, tanh_f32};
+    let mut worst_exp = 0.0f64;
+    let mut worst_tanh = 0.0f64;
+    let mut x = -87.0f64;
+    while x <= 88.0 {
+        let xf = x as f32;
+        let e = exp_f32(xf) as f64;
+        let r = (xf as f64).exp();
+        worst_exp = worst_exp.max(((e - r) / r).abs());
+        let t = tanh_f32(xf) as f64;
+        let rt = (xf as f64).tanh();
+        // Relative near zero, absolute elsewhere.
+        let err = if rt.abs() < 0.3 {
+            ((t - rt) / rt.abs().max(1e-30)).abs()
+        } else {
+            (t - rt).abs()
+        };
+        worst_tanh = worst_tanh.max(err);
+        x += 0.0137;
+    }
+    for &xf in &[1e-8f32, -1e-5, 0.2999, 0.3, 0.3001, -0.3] {
+        let t = tanh_f32(xf) as f64;
+        let rt = (xf as f64).tanh();
+        worst_tanh = worst_tanh.max(((t - rt) / rt).abs());
+    }
+    assert!(worst_exp < 4e-7, "exp relative error {worst_exp}");
+    assert!(worst_tanh < 4e-7, "tanh error {worst_tanh}");
+    assert!(exp_f32(f32::NAN).is_nan() && tanh_f32(f32::NAN).is_nan());
+    assert_eq!(exp_f32(-1e4), exp_f32(-87.3));
+    assert!(exp_f32(1e4).is_finite());
+    assert_eq!(tanh_f32(1e4), 1.0);
+    assert_eq!(tanh_f32(-1e4), -1.0);
 }

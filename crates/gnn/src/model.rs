@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use faer::Mat;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use smg_autodiff::{Scalar, Var};
@@ -395,24 +395,12 @@ impl Nri {
     fn gumbel<T: Scalar>(&self, s: &mut Session<T>, logits: Var) -> Var {
         let (k, e) = s.tape.shape(logits);
         let eps = 1e-10f64;
-        let noise = {
-            let mut m = Mat::<T>::zeros(k, e);
-            let rng = s.rng();
-            for j in 0..e {
-                for i in 0..k {
-                    let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-                    m[(i, j)] = T::from_f64(-(eps - (u + eps).ln()).ln());
-                }
-            }
-            m
-        };
-        let g = s.tape.constant(noise);
+        let g = s.random_constant(k, e, |u| T::from_f64(-(eps - (u + eps).ln()).ln()));
         let y = s.tape.add(logits, g);
         let y = s.tape.scale(y, T::from_f64(1.0 / self.config.tau));
         let soft = s.tape.softmax(y);
         if self.config.hard {
-            let hard = argmax_one_hot(s.tape.value(soft));
-            let h = s.tape.constant(hard);
+            let h = argmax_one_hot(s, soft);
             s.tape.straight_through(h, soft)
         } else {
             soft
@@ -458,8 +446,7 @@ impl Nri {
         if s.training() && self.config.supervision == Supervision::Unsupervised {
             Ok(self.gumbel(s, logits))
         } else {
-            let hard = argmax_one_hot(s.tape.value(logits));
-            Ok(s.tape.constant(hard))
+            Ok(argmax_one_hot(s, logits))
         }
     }
 
@@ -807,21 +794,27 @@ struct ModelFile {
     dims: NriDims,
 }
 
-/// One-hot of the column-wise argmax.
-fn argmax_one_hot<T: Scalar>(m: &Mat<T>) -> Mat<T> {
-    let (k, e) = (m.nrows(), m.ncols());
-    let mut out = Mat::<T>::zeros(k, e);
-    for j in 0..e {
-        let c = m.col_as_slice(j);
-        let mut best = 0;
-        for i in 1..k {
-            if c[i] > c[best] {
-                best = i;
+/// One-hot constant of the column-wise argmax of `v`.
+fn argmax_one_hot<T: Scalar>(s: &mut Session<T>, v: Var) -> Var {
+    let m = s.tape.value(v);
+    let k = m.nrows();
+    let best: Vec<usize> = (0..m.ncols())
+        .map(|j| {
+            let c = m.col_as_slice(j);
+            let mut b = 0;
+            for i in 1..k {
+                if c[i] > c[b] {
+                    b = i;
+                }
             }
-        }
-        out[(best, j)] = T::ONE;
-    }
-    out
+            b
+        })
+        .collect();
+    s.tape.constant_fn(
+        k,
+        best.len(),
+        |i, j| if best[j] == i { T::ONE } else { T::ZERO },
+    )
 }
 
 impl ForwardModel for Nri {

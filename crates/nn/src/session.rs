@@ -121,13 +121,18 @@ impl<T: Scalar> Session<T> {
     /// An inverted-dropout mask constant of shape `r × c`: each entry is `0` with probability
     /// `p` and `1/(1−p)` otherwise, drawn from this step's stream.
     pub fn dropout_mask(&mut self, r: usize, c: usize, p: f64) -> Var {
-        use rand::Rng;
         let keep = T::from_f64(1.0 / (1.0 - p));
+        self.random_constant(r, c, |u| if u < p { T::ZERO } else { keep })
+    }
+
+    /// A constant of shape `r × c` whose entries are `f(u)` for uniforms `u ∈ [0, 1)` (53 random
+    /// bits each) drawn from this step's stream in column-major order — e.g. Gumbel noise.
+    pub fn random_constant(&mut self, r: usize, c: usize, f: impl Fn(f64) -> T) -> Var {
+        use rand::Rng;
         let rng = &mut self.rng;
-        // 53-bit uniforms compared with p: exact and platform independent.
         self.tape.constant_fn(r, c, |_, _| {
             let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-            if u < p { T::ZERO } else { keep }
+            f(u)
         })
     }
 }
