@@ -46,7 +46,8 @@ pub const NOISE_SEED: u64 = purpose_id("smg-softhand/testset1-noise");
 /// Purpose id mixed into the seed of Testset 4's node permutations.
 pub const PERMUTE_SEED: u64 = purpose_id("smg-softhand/testset4-permutation");
 
-/// Fingers per sample in the data (3 points each): 4, so N = 12 nodes.
+/// Finger slots per sample in the suite's data (3 points each): 4, so N = 12 nodes. A custom
+/// [`HandRun`] with more fingers gets 3 nodes and one action per finger.
 pub const MAX_FINGERS: usize = 4;
 /// Sampled points per finger.
 pub const POINTS_PER_FINGER: usize = 3;
@@ -265,12 +266,13 @@ struct SampleOut {
     actions: Vec<f32>,
     meta: SampleMeta,
     fingers: usize,
+    width: usize,
 }
 
 fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<SampleOut> {
     let material = cfg.materials[p.material];
     let slots = p.configuration.slots();
-    let mut out = simulate_hand_sample(cfg, material, &slots, p.family, p.stream)?;
+    let mut out = simulate_hand_sample(cfg, material, &slots, p.family, p.stream, MAX_FINGERS)?;
     let meta = &mut out.meta;
     meta.configuration = p.configuration.label();
     meta.material = format!("M{}", p.material);
@@ -280,16 +282,21 @@ fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<Sa
 }
 
 /// Simulates one hand (fingers on `slots`, in that node order) with motions drawn from the
-/// stream `(cfg.seed, TRAJECTORY, stream)`.
+/// stream `(cfg.seed, TRAJECTORY, stream)`, laid out for `width` finger slots (absent ones zero).
 fn simulate_hand_sample(
     cfg: &SuiteConfig,
     material: Material,
     slots: &[usize],
     family: MotionFamily,
     stream: u64,
+    width: usize,
 ) -> Result<SampleOut> {
-    if slots.is_empty() || slots.len() > MAX_FINGERS {
-        return Err(invalid("slots", "1 to 4 fingers", slots.len()));
+    if slots.is_empty() || slots.len() > width {
+        return Err(invalid(
+            "slots",
+            &format!("1 to {width} fingers"),
+            slots.len(),
+        ));
     }
     let params = FingerParams {
         material,
@@ -297,9 +304,9 @@ fn simulate_hand_sample(
     };
     let finger = PreparedFinger::new(&cfg.geometry, params)?;
     let frames = cfg.timing.frames;
-    let n = MAX_FINGERS * POINTS_PER_FINGER;
+    let n = width * POINTS_PER_FINGER;
     let mut state = vec![0.0f32; frames * n * 3];
-    let mut actions = vec![0.0f32; frames * MAX_FINGERS];
+    let mut actions = vec![0.0f32; frames * width];
     let mut rng = rng_for(cfg.seed, TRAJECTORY, stream);
     let mut amps = Vec::new();
     for (fi, slot) in slots.iter().enumerate() {
@@ -314,7 +321,7 @@ fn simulate_hand_sample(
                     state[i + d] = w[d] as f32;
                 }
             }
-            actions[t * MAX_FINGERS + fi] = cmd[t] as f32;
+            actions[t * width + fi] = cmd[t] as f32;
         }
     }
     let mut meta = SampleMeta {
@@ -347,6 +354,7 @@ fn simulate_hand_sample(
         actions,
         meta,
         fingers: slots.len(),
+        width,
     })
 }
 
@@ -404,10 +412,12 @@ pub fn generate_set(
     }
 }
 
-/// Assembles simulated samples into a data set (N = 12 nodes, absent fingers masked).
+/// Assembles simulated samples of the same width into a data set (N = 3·width nodes, absent
+/// fingers masked).
 fn assemble(cfg: &SuiteConfig, outs: Vec<SampleOut>) -> Result<Dataset> {
     let frames = cfg.timing.frames;
-    let n = MAX_FINGERS * POINTS_PER_FINGER;
+    let width = outs.first().map_or(MAX_FINGERS, |o| o.width);
+    let n = width * POINTS_PER_FINGER;
     let s = outs.len();
     let mut parts = DatasetParts {
         dims: Dims {
@@ -415,11 +425,11 @@ fn assemble(cfg: &SuiteConfig, outs: Vec<SampleOut>) -> Result<Dataset> {
             frames,
             nodes: n,
             state_dims: 3,
-            action_dims: MAX_FINGERS,
+            action_dims: width,
         },
         quantities: vec![Quantity::new("position", 3, "mm")],
         state: Vec::with_capacity(s * frames * n * 3),
-        actions: Vec::with_capacity(s * frames * MAX_FINGERS),
+        actions: Vec::with_capacity(s * frames * width),
         edges: Some(Vec::with_capacity(s * n * n)),
         mask: Some(Vec::with_capacity(s * n)),
         meta: Vec::with_capacity(s),
@@ -459,7 +469,8 @@ fn assemble(cfg: &SuiteConfig, outs: Vec<SampleOut>) -> Result<Dataset> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct HandRun {
-    /// Occupied slots 0..12, 1 to 4 fingers, in node order.
+    /// Occupied slots 0..12 (1 to 12 fingers), in node order; hands with fewer than 4 fingers
+    /// are zero-padded to 4 finger slots (12 nodes) like Testset 3.
     pub slots: Vec<usize>,
     /// Young's modulus (kPa).
     pub young_kpa: f64,
@@ -508,11 +519,14 @@ impl HandRun {
         if self.samples == 0 {
             return Err(invalid("samples", "at least 1", 0));
         }
+        // at least the suite's 4 finger slots, so 3-finger hands are zero-padded as in Testset 3
+        let width = self.slots.len().max(MAX_FINGERS);
         let done = std::sync::atomic::AtomicUsize::new(0);
         let outs = (0..self.samples as u64)
             .into_par_iter()
             .map(|k| {
-                let out = simulate_hand_sample(&self.suite, material, &self.slots, family, k);
+                let out =
+                    simulate_hand_sample(&self.suite, material, &self.slots, family, k, width);
                 progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
                 out
             })

@@ -253,6 +253,13 @@ fn custom_hand_run() {
     assert_eq!(ds.present_nodes(0), 9);
     assert_eq!(ds.meta()[0].motion, "tri+random");
     assert_ne!(ds.sample_state(0), ds.sample_state(1));
+    let five: HandRun = serde_json::from_str(
+        r#"{"slots": [0, 2, 4, 6, 8], "suite": {"timing": {"frames": 6, "substeps": 4}}}"#,
+    )
+    .unwrap();
+    let ds5 = five.generate(&|_| {}).unwrap();
+    assert_eq!((ds5.dims().nodes, ds5.dims().action_dims), (15, 5));
+    assert_eq!(ds5.edge_count(0), Some(20));
     let bad: HandRun = serde_json::from_str(r#"{"slots": [0, 0]}"#).unwrap();
     assert!(bad.generate(&|_| {}).is_err());
     let bad: HandRun = serde_json::from_str(r#"{"motion": "square"}"#).unwrap();
