@@ -42,6 +42,11 @@ pub struct TrainStepBench {
     pub action_dims: usize,
     /// Timed steps (after one warm-up step).
     pub steps: usize,
+    /// The batch is split into this many shards computed in parallel (as `batch_shards` in
+    /// training).
+    pub shards: usize,
+    /// Threads: matrix products stay sequential, shards run on a rayon pool of this size.
+    pub threads: usize,
 }
 
 impl Default for TrainStepBench {
@@ -58,6 +63,8 @@ impl Default for TrainStepBench {
             state_dims: 3,
             action_dims: 4,
             steps: 20,
+            shards: 2,
+            threads: 2,
         }
     }
 }
@@ -73,6 +80,9 @@ pub struct TrainStepResult {
     pub median_ms: f64,
     /// Fastest step, ms.
     pub min_ms: f64,
+    /// CPU time per timed step (all threads), ms — unlike wall time, insensitive to other
+    /// processes competing for the cores.
+    pub cpu_ms_per_step: Option<f64>,
     /// Matrix-product work of one step (forward + backward), GFLOP.
     pub gflop_per_step: f64,
     /// Achieved matrix-product rate at the median, GFLOP/s.
@@ -81,6 +91,17 @@ pub struct TrainStepResult {
     pub tape_mib: f64,
     /// Peak resident memory of the process (Linux `VmHWM`), MiB, if available.
     pub peak_rss_mib: Option<f64>,
+}
+
+/// CPU time (user + system) of the whole process so far, seconds (Linux `/proc/self/stat`).
+fn cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = s.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ut: f64 = f.get(11)?.parse().ok()?;
+    let st: f64 = f.get(12)?.parse().ok()?;
+    Some((ut + st) / 100.0)
 }
 
 fn peak_rss_mib() -> Option<f64> {
@@ -141,7 +162,8 @@ fn random_input(
     )
 }
 
-/// Times `steps` full training steps of an unsupervised NRI model.
+/// Times `steps` full training steps (forward, backward, gradient combination, Adam) of an
+/// unsupervised NRI model on random data, with the batch split into `shards` parallel shards.
 pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
     let context = match b.decoder {
         DecoderKind::Rnn => 5.min(b.dec_frames.saturating_sub(1)).max(1),
@@ -169,41 +191,95 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
     };
     let model = Nri::new(cfg, dims)?;
     let mut store = model.store.clone();
-    let (input, target) = random_input(b, context, horizon);
-    let mut s = Session::<f32>::new();
+    let shards = b.shards.clamp(1, b.batch);
+    let per = b.batch.div_ceil(shards);
+    // One (input, target) per shard: contiguous batch items.
+    let parts: Vec<(ForecastInput, StateTensor)> = (0..shards)
+        .map(|k| {
+            let n = per.min(b.batch - (k * per).min(b.batch));
+            random_input(
+                &TrainStepBench {
+                    batch: n.max(1),
+                    ..b.clone()
+                },
+                context,
+                horizon,
+            )
+        })
+        .collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(b.threads.max(1))
+        .build()
+        .map_err(|e| GnnError::Data(format!("thread pool: {e}")))?;
+    let mut sessions: Vec<Session<f32>> = (0..shards).map(|_| Session::new()).collect();
+    let mut shard_grads: Vec<Gradients<f32>> = (0..shards).map(|_| Gradients::new()).collect();
     let mut grads = Gradients::new();
     let mut opt = Optimizer::Adam(Adam::new(5e-4));
     let mut times = Vec::with_capacity(b.steps);
     let mut flops = 0u64;
+    let mut tape_elems = 0usize;
+    let mut cpu0 = None;
     for step in 0..=b.steps {
+        if step == 1 {
+            cpu0 = cpu_seconds();
+        }
         let t0 = Instant::now();
-        s.begin(Mode::Train, step as u64);
-        let prepared = model.prepare::<f32>(&input, Some(&target))?;
-        let l = model.loss(&mut s, &store, &prepared)?;
+        let p = &store;
+        let results: Vec<Result<(), GnnError>> = pool.install(|| {
+            use rayon::prelude::*;
+            sessions
+                .par_iter_mut()
+                .zip(shard_grads.par_iter_mut())
+                .zip(parts.par_iter())
+                .map(|((s, g), (input, target))| {
+                    s.begin(Mode::Train, step as u64);
+                    let prepared = model.prepare::<f32>(input, Some(target))?;
+                    let l = model.loss(s, p, &prepared)?;
+                    g.zero();
+                    s.tape.backward(l.total, g);
+                    Ok(())
+                })
+                .collect()
+        });
+        for r in results {
+            r?;
+        }
         grads.zero();
-        s.tape.backward(l.total, &mut grads);
-        s.apply_updates(&mut store);
+        for g in &mut shard_grads {
+            g.scale(1.0 / shards as f32);
+            for (id, m) in g.iter() {
+                grads.accumulate(id, m);
+            }
+        }
+        sessions[0].apply_updates(&mut store);
         opt.step(&mut store, &grads);
         let dt = t0.elapsed().as_secs_f64();
         if step == 0 {
-            let (f, bw) = s.tape.matmul_flops();
-            flops = f + bw;
+            for s in &sessions {
+                let (f, bw) = s.tape.matmul_flops();
+                flops += f + bw;
+                tape_elems += s.tape.memory().elements;
+            }
         } else {
             times.push(dt);
         }
     }
+    let cpu_ms_per_step = match (cpu0, cpu_seconds()) {
+        (Some(a), Some(z)) => Some((z - a) * 1e3 / b.steps as f64),
+        _ => None,
+    };
     times.sort_by(|a, c| a.total_cmp(c));
     let median = times[times.len() / 2];
-    let mem = s.tape.memory();
     let gflop = flops as f64 / 1e9;
     Ok(TrainStepResult {
         settings: b.clone(),
         params: store.num_params(),
         median_ms: median * 1e3,
         min_ms: times[0] * 1e3,
+        cpu_ms_per_step,
         gflop_per_step: gflop,
         gflops: gflop / median,
-        tape_mib: mem.elements as f64 * 4.0 / (1024.0 * 1024.0),
+        tape_mib: tape_elems as f64 * 4.0 / (1024.0 * 1024.0),
         peak_rss_mib: peak_rss_mib(),
     })
 }

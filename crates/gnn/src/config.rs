@@ -74,6 +74,11 @@ pub struct NriConfig {
     pub agg_norm: AggNorm,
     /// Seed of the parameter initialisation.
     pub init_seed: u64,
+    /// Training mini-batches are split into this many shards computed in parallel (one tape
+    /// per shard, gradients combined in shard order). `1` is the reference behaviour; with more
+    /// shards BatchNorm uses per-shard statistics, as PyTorch's `DataParallel`. Results depend
+    /// on this number, never on the thread count.
+    pub batch_shards: usize,
 }
 
 impl Default for NriConfig {
@@ -93,6 +98,7 @@ impl Default for NriConfig {
             supervision: Supervision::Unsupervised,
             agg_norm: AggNorm::FeatureDim,
             init_seed: 0,
+            batch_shards: 1,
         }
     }
 }
@@ -122,6 +128,9 @@ impl NriConfig {
         }
         if !(self.variance > 0.0 && self.variance.is_finite()) {
             return bad("variance", self.variance.to_string(), "a positive variance");
+        }
+        if self.batch_shards == 0 {
+            return bad("batch_shards", "0".into(), "at least 1");
         }
         if !(0.0..1.0).contains(&self.dropout) {
             return bad(

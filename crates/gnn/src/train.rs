@@ -192,7 +192,7 @@ pub fn fit(
             valid_windows,
             batch_size: cfg.train.batch_size,
         };
-        smg_nn::train(&task, &mut store, &cfg.train, arch)?
+        smg_nn::train_sharded(&task, &mut store, &cfg.train, arch, cfg.model.batch_shards)?
     };
     model.store = store;
     Ok((model, report))

@@ -66,4 +66,6 @@ pub use optim::{Adam, Optimizer, Sgd, StepLr, clip_grad_norm};
 pub use rnn::{GruCell, Lstm, LstmState};
 pub use session::{Mode, Session};
 pub use store::{Kind, ParamStore};
-pub use train::{OptimizerConfig, Task, TrainConfig, TrainReport, epoch_order, mix_seed, train};
+pub use train::{
+    OptimizerConfig, Task, TrainConfig, TrainReport, epoch_order, mix_seed, train, train_sharded,
+};

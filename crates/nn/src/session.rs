@@ -111,6 +111,11 @@ impl<T: Scalar> Session<T> {
         }
     }
 
+    /// Removes and returns the queued buffer updates (for combining several sessions' updates).
+    pub fn take_updates(&mut self) -> Vec<(ParamId, Mat<T>)> {
+        std::mem::take(&mut self.updates)
+    }
+
     /// Number of queued buffer updates.
     pub fn pending_updates(&self) -> usize {
         self.updates.len()

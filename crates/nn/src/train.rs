@@ -217,6 +217,163 @@ pub fn train<M: Task>(
     cfg: &TrainConfig,
     arch_hash: u64,
 ) -> Result<TrainReport, NnError> {
+    run(task, store, cfg, arch_hash, &mut Sequential(Session::new()))
+}
+
+/// [`train`] with every mini-batch split into `shards` contiguous parts whose losses and
+/// gradients are computed in parallel (rayon, one session per shard) and combined in shard
+/// order, weighted by shard size — exact for losses that are means over the batch, except that
+/// batch statistics (BatchNorm) are per shard, as with PyTorch's `DataParallel`; the running
+/// statistics move by the shard-size-weighted mean of the shards' updates.
+///
+/// The result depends on `shards`, never on the number of threads: the same seed gives
+/// bit-identical weights with 1 or 2 threads.
+///
+/// # Errors
+/// As [`train`], and a configuration error for `shards = 0`.
+pub fn train_sharded<M: Task + Sync>(
+    task: &M,
+    store: &mut ParamStore<f32>,
+    cfg: &TrainConfig,
+    arch_hash: u64,
+    shards: usize,
+) -> Result<TrainReport, NnError> {
+    if shards == 0 {
+        return Err(NnError::Config {
+            field: "shards",
+            value: "0".into(),
+            expected: "at least 1",
+        });
+    }
+    if shards == 1 {
+        return train(task, store, cfg, arch_hash);
+    }
+    let mut st = Sharded {
+        sessions: (0..shards).map(|_| Session::new()).collect(),
+        grads: (0..shards).map(|_| Gradients::new()).collect(),
+    };
+    run(task, store, cfg, arch_hash, &mut st)
+}
+
+/// Computes one mini-batch's loss value and gradients (and applies running-statistics
+/// updates to the store).
+trait Stepper<M> {
+    fn step(
+        &mut self,
+        task: &M,
+        store: &mut ParamStore<f32>,
+        batch: &[usize],
+        seed: u64,
+        grads: &mut Gradients<f32>,
+    ) -> Result<f64, NnError>;
+}
+
+struct Sequential(Session<f32>);
+
+impl<M: Task> Stepper<M> for Sequential {
+    fn step(
+        &mut self,
+        task: &M,
+        store: &mut ParamStore<f32>,
+        batch: &[usize],
+        seed: u64,
+        grads: &mut Gradients<f32>,
+    ) -> Result<f64, NnError> {
+        let s = &mut self.0;
+        s.begin(Mode::Train, seed);
+        let loss = task.train_loss(s, store, batch)?;
+        let value = s.tape.scalar(loss) as f64;
+        if value.is_finite() {
+            grads.zero();
+            s.tape.backward(loss, grads);
+            s.apply_updates(store);
+        }
+        Ok(value)
+    }
+}
+
+struct Sharded {
+    sessions: Vec<Session<f32>>,
+    grads: Vec<Gradients<f32>>,
+}
+
+impl<M: Task + Sync> Stepper<M> for Sharded {
+    fn step(
+        &mut self,
+        task: &M,
+        store: &mut ParamStore<f32>,
+        batch: &[usize],
+        seed: u64,
+        grads: &mut Gradients<f32>,
+    ) -> Result<f64, NnError> {
+        use rayon::prelude::*;
+        let chunk = batch.len().div_ceil(self.sessions.len()).max(1);
+        let parts: Vec<&[usize]> = batch.chunks(chunk).collect();
+        let k = parts.len();
+        let p: &ParamStore<f32> = store;
+        let results: Vec<Result<f64, NnError>> = self.sessions[..k]
+            .par_iter_mut()
+            .zip(self.grads[..k].par_iter_mut())
+            .zip(parts.par_iter())
+            .enumerate()
+            .map(|(i, ((s, g), part))| {
+                s.begin(Mode::Train, mix_seed(seed, &[3, i as u64]));
+                let loss = task.train_loss(s, p, part)?;
+                let v = s.tape.scalar(loss) as f64;
+                g.zero();
+                if v.is_finite() {
+                    s.tape.backward(loss, g);
+                }
+                Ok(v)
+            })
+            .collect();
+        let mut value = 0.0;
+        grads.zero();
+        let total = batch.len() as f64;
+        for (i, r) in results.into_iter().enumerate() {
+            let w = parts[i].len() as f64 / total;
+            value += w * r?;
+            self.grads[i].scale(w as f32);
+            for (id, m) in self.grads[i].iter() {
+                grads.accumulate(id, m);
+            }
+        }
+        if !value.is_finite() {
+            return Ok(value);
+        }
+        // Running statistics: the shard-size-weighted mean of the shards' new values.
+        let updates: Vec<Vec<(smg_autodiff::ParamId, faer::Mat<f32>)>> = self.sessions[..k]
+            .iter_mut()
+            .map(Session::take_updates)
+            .collect();
+        if let Some(first) = updates.first() {
+            for (u, (id, m0)) in first.iter().enumerate() {
+                let mut acc = faer::Mat::<f32>::zeros(m0.nrows(), m0.ncols());
+                for (i, ups) in updates.iter().enumerate() {
+                    let w = (parts[i].len() as f64 / total) as f32;
+                    if let Some((_, m)) = ups.get(u) {
+                        for j in 0..m.ncols() {
+                            for (a, &x) in acc.col_as_slice_mut(j).iter_mut().zip(m.col_as_slice(j))
+                            {
+                                *a += w * x;
+                            }
+                        }
+                    }
+                }
+                *store.value_mut(*id) = acc;
+            }
+        }
+        Ok(value)
+    }
+}
+
+fn run<M: Task, S: Stepper<M>>(
+    task: &M,
+    store: &mut ParamStore<f32>,
+    cfg: &TrainConfig,
+    arch_hash: u64,
+    stepper: &mut S,
+) -> Result<TrainReport, NnError> {
     let n = task.num_train();
     validate(cfg, n)?;
     let base_lr = cfg.optimizer.lr();
@@ -278,12 +435,8 @@ pub fn train<M: Task>(
         let order = epoch_order(n, cfg.seed, epoch);
         let mut total = 0.0f64;
         for (b, batch) in order.chunks(cfg.batch_size).enumerate() {
-            session.begin(
-                Mode::Train,
-                mix_seed(cfg.seed, &[2, epoch as u64, b as u64]),
-            );
-            let loss = task.train_loss(&mut session, store, batch)?;
-            let value = session.tape.scalar(loss) as f64;
+            let seed = mix_seed(cfg.seed, &[2, epoch as u64, b as u64]);
+            let value = stepper.step(task, store, batch, seed, &mut grads)?;
             if !value.is_finite() {
                 crate::optim::copy_store(store, &epoch_start);
                 return Err(NnError::NonFiniteLoss {
@@ -294,9 +447,6 @@ pub fn train<M: Task>(
                 });
             }
             total += value;
-            grads.zero();
-            session.tape.backward(loss, &mut grads);
-            session.apply_updates(store);
             if let Some(c) = cfg.clip_norm {
                 clip_grad_norm(&mut grads, c);
             }

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use smg_autodiff::{Parallelism, Var, set_parallelism};
 use smg_nn::{
     Activation, Mlp, MlpBlock, Mode, NnError, OptimizerConfig, ParamStore, Session, Task,
-    TrainConfig, train,
+    TrainConfig, train_sharded,
 };
 
 struct Fit {
@@ -57,7 +57,7 @@ impl Task for Fit {
     }
 }
 
-fn run(threads: usize) -> (Vec<f64>, Vec<f64>) {
+fn run(threads: usize, shards: usize) -> (Vec<f64>, Vec<f64>) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -93,7 +93,7 @@ fn run(threads: usize) -> (Vec<f64>, Vec<f64>) {
             },
             ..TrainConfig::default()
         };
-        let rep = train(&task, &mut store, &cfg, 0).unwrap();
+        let rep = train_sharded(&task, &mut store, &cfg, 0, shards).unwrap();
         set_parallelism(Parallelism::Sequential);
         (rep.train_losses, rep.valid_losses)
     })
@@ -101,8 +101,20 @@ fn run(threads: usize) -> (Vec<f64>, Vec<f64>) {
 
 #[test]
 fn same_seed_same_losses_with_one_and_two_threads() {
-    let one = run(1);
-    let two = run(2);
+    let one = run(1, 1);
+    let two = run(2, 1);
     assert_eq!(one, two, "loss sequences differ between 1 and 2 threads");
-    assert_eq!(one, run(1), "and between two runs");
+    assert_eq!(one, run(1, 1), "and between two runs");
+    // Batch shards computed in parallel: the result depends on the shard count only.
+    let s1 = run(1, 2);
+    let s2 = run(2, 2);
+    assert_eq!(s1, s2, "sharded training differs between 1 and 2 threads");
+    assert_ne!(s1, one, "2 shards use per-shard BatchNorm statistics");
+    let rel = (s1.0[0] - one.0[0]).abs() / one.0[0];
+    assert!(
+        rel < 0.05,
+        "sharded and unsharded first-epoch losses {} vs {}",
+        s1.0[0],
+        one.0[0]
+    );
 }
