@@ -212,3 +212,50 @@ fn shapes_units_and_node_counts() {
     bad.context.actions.shape.dims = 3;
     assert!(models()[1].predict(&bad).is_err());
 }
+
+#[test]
+fn context_frames_before_the_models_window_are_ignored() {
+    // C = 10: LINEAR/MLP read the last max(5, 6) = 6 frames, the LSTMs a burn-in of 6.
+    let input = hand_input(10, 3);
+    for model in models() {
+        let base = model.predict(&input).unwrap();
+        let mut pert = input.clone();
+        for b in 0..pert.batch() {
+            for t in 0..4 {
+                for n in 0..12 {
+                    for v in pert.context.state.at_mut(b, t, n) {
+                        *v += 0.3;
+                    }
+                }
+                let o = pert.context.actions.shape.offset(b, t);
+                for v in &mut pert.context.actions.data[o..o + 4] {
+                    *v += 0.3;
+                }
+            }
+        }
+        assert_eq!(model.predict(&pert).unwrap(), base, "{}", model.name());
+        // The oldest frames the models read do matter: the state of frame 5 (LINEAR/MLP read
+        // states 5..9, the LSTMs 4..9) and the action of frame 4 (LINEAR/MLP read a_4..a_9).
+        let mut pert = input.clone();
+        for b in 0..pert.batch() {
+            for v in pert.context.state.at_mut(b, 5, 0) {
+                *v += 0.3;
+            }
+        }
+        assert!(
+            model.predict(&pert).unwrap() != base,
+            "{}: state 5",
+            model.name()
+        );
+        let mut pert = input.clone();
+        for b in 0..pert.batch() {
+            let o = pert.context.actions.shape.offset(b, 4);
+            pert.context.actions.data[o] += 0.3;
+        }
+        assert!(
+            model.predict(&pert).unwrap() != base,
+            "{}: action 4",
+            model.name()
+        );
+    }
+}
