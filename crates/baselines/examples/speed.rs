@@ -38,13 +38,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         m.report.num_params, m.report.train_windows, batches, m.report.seconds
     );
 
-    let mut lstm = LstmConfig::default();
-    lstm.train.epochs = 1;
-    let l = LstmModel::fit(&data, &data, &lstm, &opts)?;
-    let batches = l.report.train_windows.div_ceil(lstm.train.batch_size);
-    println!(
-        "lstm: {} params, {} windows ({} batches of 32, 50 burn-in + 10 steps), 1 epoch incl. validation: {:.3} s",
-        l.report.num_params, l.report.train_windows, batches, l.report.seconds
-    );
+    for shards in [1, 2] {
+        let mut lstm = LstmConfig::default();
+        lstm.train.epochs = 1;
+        lstm.train.shards = shards;
+        let l = LstmModel::fit(&data, &data, &lstm, &opts)?;
+        let batches = l.report.train_windows.div_ceil(lstm.train.batch_size);
+        println!(
+            "lstm: {} params, {} windows ({} batches of 32, 50 burn-in + 10 steps), {shards} shard(s), 1 epoch incl. validation: {:.3} s",
+            l.report.num_params, l.report.train_windows, batches, l.report.seconds
+        );
+    }
     Ok(())
 }

@@ -102,6 +102,11 @@ pub struct TrainSettings {
     pub windows: Windows,
     /// The objective.
     pub loss: Loss,
+    /// Split every mini-batch into this many shards trained in parallel (smg-nn's
+    /// `train_sharded`; 1 = sequential). Results depend on `shards`, never on the thread count;
+    /// shards are weighted by their number of windows, so with absent nodes the loss weights
+    /// differ slightly from the unsharded loss.
+    pub shards: usize,
 }
 
 impl Default for TrainSettings {
@@ -120,6 +125,7 @@ impl Default for TrainSettings {
             seed: 0,
             windows: Windows::default(),
             loss: Loss::default(),
+            shards: 1,
         }
     }
 }
@@ -128,6 +134,9 @@ impl TrainSettings {
     pub(crate) fn validate(&self, field: &'static str) -> Result<()> {
         if self.windows.horizon == 0 {
             return Err(config(field, "0", "windows.horizon ≥ 1"));
+        }
+        if self.shards == 0 {
+            return Err(config(field, "shards = 0", "shards ≥ 1"));
         }
         if let Loss::GaussianNll { variance } = self.loss
             && !(variance > 0.0 && variance.is_finite())
@@ -639,7 +648,7 @@ impl<R: RolloutNet> Task for RolloutTask<'_, R> {
 
 /// Trains `store` through the roll-out with smg-nn's loop.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn train_rollout<R: RolloutNet>(
+pub(crate) fn train_rollout<R: RolloutNet + Sync>(
     net: &R,
     store: &mut ParamStore<f32>,
     train: &Dataset,
@@ -679,7 +688,7 @@ pub(crate) fn train_rollout<R: RolloutNet>(
         max_epochs_this_run: opts.max_epochs_this_run,
         progress: opts.progress,
     };
-    let report = smg_nn::train(&task, store, &cfg, arch_hash)?;
+    let report = smg_nn::train_sharded(&task, store, &cfg, arch_hash, settings.shards)?;
     Ok((report, task.train_windows.len(), task.valid_windows.len()))
 }
 

@@ -257,3 +257,17 @@ fn linear_refinement_trains_through_the_roll_out_and_is_kept_only_if_better() {
     assert_eq!(bad.report.refinement_kept, Some(false));
     assert_eq!(bad.model.weight(), closed.model.weight());
 }
+
+#[test]
+fn sharded_training_is_deterministic_and_trains() {
+    let data = common::soft_hand(2, 20);
+    let mut cfg = lstm_cfg(LstmVariant::Single, 20);
+    cfg.train.shards = 2;
+    let a = LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
+    let b = LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
+    assert_eq!(a.report.train, b.report.train);
+    let (first, last) = fall(&a.report);
+    assert!(last < first / 5.0, "{first} → {last}");
+    cfg.train.shards = 0;
+    assert!(LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).is_err());
+}
