@@ -259,3 +259,53 @@ fn context_frames_before_the_models_window_are_ignored() {
         );
     }
 }
+
+#[test]
+fn data_without_actions_work_for_every_model() {
+    // NRI-springs-like data: N = 5, Ds = 4, F = 0 (damped oscillators, no actions).
+    let (samples, frames, nodes, ds) = (3, 30, 5, 4);
+    let mut state = Vec::new();
+    for s in 0..samples {
+        for t in 0..frames {
+            for n in 0..nodes {
+                for d in 0..ds {
+                    let ph = 0.3 * t as f32 + n as f32 + 0.5 * d as f32 + s as f32;
+                    state.push(0.5 * ph.sin() * (-0.02 * t as f32).exp());
+                }
+            }
+        }
+    }
+    let data = smg_data::Dataset::from_parts(smg_data::DatasetParts {
+        dims: smg_data::Dims {
+            samples,
+            frames,
+            nodes,
+            state_dims: ds,
+            action_dims: 0,
+        },
+        state,
+        ..Default::default()
+    })
+    .unwrap();
+    let opts = smg_baselines::FitOptions::default();
+    let spec = WindowSpec::new(8, 4);
+    let batch = common::batch(&data, &spec);
+    let lin = LinearModel::fit(&data, &data, &LinearConfig::default(), &opts).unwrap();
+    assert_eq!(lin.model.num_params(), (5 * nodes * ds + 1) * nodes * ds);
+    let mut mlp = MlpConfig {
+        hidden: vec![16],
+        ..MlpConfig::default()
+    };
+    mlp.train.epochs = 1;
+    let mlp = MlpModel::fit(&data, &data, &mlp, &opts).unwrap();
+    let mut lstm = small_lstm(LstmVariant::Single);
+    lstm.train.epochs = 1;
+    let single = LstmModel::fit(&data, &data, &lstm, &opts).unwrap();
+    lstm.variant = LstmVariant::Joint;
+    let joint = LstmModel::fit(&data, &data, &lstm, &opts).unwrap();
+    let models: [&dyn ForwardModel; 4] = [&lin.model, &mlp.model, &single.model, &joint.model];
+    for m in models {
+        let p = m.predict(&batch.input).unwrap();
+        batch.input.check_prediction(m.name(), &p).unwrap();
+    }
+}
