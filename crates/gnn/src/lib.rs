@@ -38,6 +38,7 @@ mod error;
 mod graph;
 mod layers;
 mod model;
+pub mod springs;
 mod train;
 
 pub use config::{AggNorm, DecoderKind, NriConfig, Supervision};

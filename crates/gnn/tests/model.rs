@@ -478,3 +478,28 @@ fn wrong_inputs_are_errors() {
     assert!(enc_only.infer_graph(&inp).is_ok());
     assert_eq!(enc_only.decoder_params(), 0);
 }
+
+#[test]
+fn springs_pipeline_learns_something_quickly() {
+    // A small end-to-end run of the springs check: tiny model, few samples, two epochs. It
+    // checks the pipeline (generation, normalisation, unsupervised training, accuracy), not
+    // the published number — `smg check springs` does that at full size.
+    let c = smg_gnn::springs::SpringsCheck {
+        train: 64,
+        valid: 16,
+        test: 32,
+        epochs: 2,
+        hidden: 16,
+        batch_size: 16,
+        ..Default::default()
+    };
+    let r = smg_gnn::springs::springs_check(&c).unwrap();
+    assert_eq!(r.training.epochs_done, 2);
+    assert!(
+        r.training.train_losses[1] < r.training.train_losses[0],
+        "{:?}",
+        r.training
+    );
+    assert!((0.5..=1.0).contains(&r.edge_accuracy_perm));
+    assert!((r.edge_accuracy_perm - r.edge_accuracy.max(1.0 - r.edge_accuracy)).abs() < 1e-12);
+}

@@ -1,0 +1,170 @@
+//! The NRI springs benchmark check: unsupervised NRI with the MLP decoder must recover the
+//! springs' interaction graph (the published 5-ball edge accuracy is 99.9 %).
+
+use serde::{Deserialize, Serialize};
+use smg_data::{Dataset, SpringsConfig, SpringsSplit, WindowSpec, generate_springs};
+use smg_nn::{OptimizerConfig, StepLr, TrainConfig, TrainReport};
+
+use crate::config::{DecoderKind, NriConfig, Supervision};
+use crate::error::GnnError;
+use crate::graph::{edge_endpoints, num_edges};
+use crate::model::Nri;
+use crate::train::{NriTrainConfig, fit};
+
+/// Settings of the springs check. Defaults: 5 balls, 49 frames, a reduced training set,
+/// NRI's architecture (hidden 256, K = 2, τ 0.5, σ² 5e−5) with `skip_first`, which pins the
+/// meaning of the edge types (without it training stalls at chance for many epochs, as the
+/// reference's users report).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SpringsCheck {
+    /// Balls.
+    pub balls: usize,
+    /// Training trajectories.
+    pub train: usize,
+    /// Validation trajectories.
+    pub valid: usize,
+    /// Test trajectories.
+    pub test: usize,
+    /// Epochs.
+    pub epochs: usize,
+    /// Hidden size of encoder and decoder.
+    pub hidden: usize,
+    /// Mini-batch size.
+    pub batch_size: usize,
+    /// Parallel batch shards.
+    pub shards: usize,
+    /// Seed of data and training.
+    pub seed: u64,
+    /// Required permutation-invariant edge accuracy.
+    pub required_accuracy: f64,
+}
+
+impl Default for SpringsCheck {
+    fn default() -> Self {
+        Self {
+            balls: 5,
+            train: 6000,
+            valid: 500,
+            test: 1000,
+            epochs: 20,
+            hidden: 256,
+            batch_size: 32,
+            shards: 2,
+            seed: 42,
+            required_accuracy: 0.99,
+        }
+    }
+}
+
+/// Result of the springs check.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SpringsReport {
+    /// Settings used.
+    pub settings: SpringsCheck,
+    /// Edge accuracy with the types as labelled (type 1 = spring).
+    pub edge_accuracy: f64,
+    /// Edge accuracy under the better of the two labellings.
+    pub edge_accuracy_perm: f64,
+    /// Whether `edge_accuracy_perm ≥ required_accuracy`.
+    pub passed: bool,
+    /// Training history.
+    pub training: TrainReport,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+/// The NRI training configuration of the check.
+pub fn springs_train_config(c: &SpringsCheck) -> NriTrainConfig {
+    NriTrainConfig {
+        model: NriConfig {
+            edge_types: 2,
+            encoder_hidden: c.hidden,
+            decoder_hidden: c.hidden,
+            decoder: DecoderKind::Mlp,
+            skip_first: true,
+            supervision: Supervision::Unsupervised,
+            init_seed: c.seed,
+            batch_shards: c.shards,
+            ..NriConfig::default()
+        },
+        encoder_start: 0,
+        encoder_frames: 49,
+        context: 1,
+        prediction_steps: 10,
+        first_start: 0,
+        stride: 10,
+        max_windows_per_sample: None,
+        train: TrainConfig {
+            epochs: c.epochs,
+            batch_size: c.batch_size,
+            seed: c.seed,
+            patience: None,
+            optimizer: OptimizerConfig::Adam {
+                lr: 5e-4,
+                weight_decay: 0.0,
+            },
+            step_lr: StepLr::new(200, 0.5).ok(),
+            ..TrainConfig::default()
+        },
+    }
+}
+
+/// Edge accuracy of `model` on `test` (49-frame windows), fixed and best-of-two labelling.
+pub fn springs_accuracy(model: &Nri, test: &Dataset) -> Result<(f64, f64), GnnError> {
+    let spec = WindowSpec {
+        encoder: Some(smg_data::FrameRange::new(0, 49)),
+        ..WindowSpec::new(1, 1)
+    };
+    let windows = spec.windows(test)?;
+    let n = test.dims().nodes;
+    let edges = test
+        .edges()
+        .ok_or_else(|| GnnError::Data("the springs test set has no edges".into()))?;
+    let (mut right, mut total) = (0usize, 0usize);
+    for chunk in windows.chunks(256) {
+        let batch = test.forecast_batch(&spec, chunk)?;
+        let pred = model.infer_graph(&batch.input)?.argmax();
+        for (bi, w) in chunk.iter().enumerate() {
+            for k in 0..num_edges(n) {
+                let (i, j) = edge_endpoints(n, k);
+                let truth = (edges[w.sample * n * n + i * n + j] != 0) as usize;
+                right += (pred[bi * num_edges(n) + k] == truth) as usize;
+                total += 1;
+            }
+        }
+    }
+    let acc = right as f64 / total.max(1) as f64;
+    Ok((acc, acc.max(1.0 - acc)))
+}
+
+/// Generates the springs data (normalised with the training set's statistics), trains, and
+/// measures the edge accuracy on the test split.
+pub fn springs_check(c: &SpringsCheck) -> Result<SpringsReport, GnnError> {
+    let t0 = std::time::Instant::now();
+    let cfg = SpringsConfig {
+        balls: c.balls,
+        ..SpringsConfig::default()
+    };
+    let mut train = generate_springs(&cfg, SpringsSplit::Train, c.train, 5000, c.seed, None)?;
+    let valid = generate_springs(&cfg, SpringsSplit::Valid, c.valid, 5000, c.seed, None)?;
+    let test = generate_springs(&cfg, SpringsSplit::Test, c.test, 5000, c.seed, None)?;
+    train.fit_normalisation()?;
+    let norm = train.normalisation().cloned();
+    let normalise = |mut d: Dataset| -> Result<Dataset, GnnError> {
+        d.set_normalisation(norm.clone())?;
+        Ok(d.to_normalised()?)
+    };
+    let train = train.to_normalised()?;
+    let (valid, test) = (normalise(valid)?, normalise(test)?);
+    let (model, training) = fit(&train, &valid, &springs_train_config(c))?;
+    let (edge_accuracy, edge_accuracy_perm) = springs_accuracy(&model, &test)?;
+    Ok(SpringsReport {
+        settings: c.clone(),
+        edge_accuracy,
+        edge_accuracy_perm,
+        passed: edge_accuracy_perm >= c.required_accuracy,
+        training,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
