@@ -740,6 +740,23 @@ pub(crate) fn save_model<C: Serialize>(
     Ok(())
 }
 
+/// The `kind` recorded in `dir/model.json`.
+pub(crate) fn saved_kind(dir: &Path) -> Result<String> {
+    let path = dir.join(MODEL_FILE);
+    let io = |message: String| BaselineError::Io {
+        path: path.clone(),
+        message,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| io(e.to_string()))?;
+    let head: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| io(format!("invalid JSON: {e}")))?;
+    Ok(head
+        .get("kind")
+        .and_then(|k| k.as_str())
+        .unwrap_or("")
+        .to_string())
+}
+
 /// Reads `dir/model.json`, checking format and kind.
 pub(crate) fn load_meta<C: DeserializeOwned>(
     dir: &Path,

@@ -14,6 +14,8 @@
 //!   MLP out, residual; actions appended to each node's input; a 50-frame burn-in initialises
 //!   the state; NRI's "joint" variant on request.
 //!
+//! [`Baseline`] / [`BaselineConfig`] hold any of the three (fit, save, load by kind).
+//!
 //! Training goes through smg-nn's loop ([`smg_nn::train`]): checkpoints, exact resume, early
 //! stopping and best-epoch selection on the validation roll-out MSE. Absent (masked) nodes are
 //! zero in every input and excluded from every loss. Everything is seeded and deterministic.
@@ -60,6 +62,7 @@
 //! ```
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+mod any;
 mod common;
 mod error;
 mod flat;
@@ -67,6 +70,7 @@ mod linear;
 mod lstm;
 mod mlp;
 
+pub use any::{Baseline, BaselineConfig};
 pub use common::{
     FitOptions, FitReport, Loss, MODEL_FILE, ModelDims, RidgeCandidate, RidgeReport, SAVE_FORMAT,
     TrainSettings, Trained, WEIGHTS_FILE, Windows,

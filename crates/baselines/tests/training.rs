@@ -271,3 +271,26 @@ fn sharded_training_is_deterministic_and_trains() {
     cfg.train.shards = 0;
     assert!(LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).is_err());
 }
+
+#[test]
+fn any_baseline_fits_saves_and_loads_by_kind() {
+    use smg_baselines::{Baseline, BaselineConfig};
+    let data = common::soft_hand(2, 20);
+    let json = r#"{"kind": "mlp", "hidden": [16], "train": {"epochs": 1}}"#;
+    let cfg: BaselineConfig = serde_json::from_str(json).unwrap();
+    assert_eq!(cfg.kind(), "mlp");
+    let fitted = Baseline::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
+    assert_eq!(fitted.model.name(), "mlp");
+    assert_eq!(fitted.model.config(), cfg);
+    let dir = tempfile::tempdir().unwrap();
+    fitted.model.save(dir.path()).unwrap();
+    let back = Baseline::load(dir.path()).unwrap();
+    let batch = common::batch(&data, &WindowSpec::new(6, 3));
+    assert_eq!(
+        back.predict(&batch.input).unwrap(),
+        fitted.model.predict(&batch.input).unwrap()
+    );
+    // Defaults are the thesis' settings.
+    let d: BaselineConfig = serde_json::from_str(r#"{"kind": "lstm"}"#).unwrap();
+    assert_eq!(d, BaselineConfig::Lstm(LstmConfig::default()));
+}
