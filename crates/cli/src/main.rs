@@ -6,7 +6,11 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 mod data;
+mod evaluate;
+mod infer_graph;
+mod predict;
 mod simulate;
+mod train;
 
 use std::process::ExitCode;
 
@@ -29,6 +33,14 @@ enum Command {
     Data(data::DataCommand),
     /// Simulate the soft hand: the thesis' six data sets, one custom hand, or an SVG plot.
     Simulate(simulate::SimulateArgs),
+    /// Train a model (linear, mlp, lstm, nri-mlp, nri-rnn) on a data set file.
+    Train(train::TrainArgs),
+    /// Evaluate a trained model on a data set file (MSE_k, MSE_dist, edge accuracy/F1).
+    Evaluate(evaluate::EvaluateArgs),
+    /// Print the graph an NRI model infers for one sample.
+    InferGraph(infer_graph::InferGraphArgs),
+    /// Roll a trained model out on one window and print predicted and true states.
+    Predict(predict::PredictArgs),
 }
 
 fn main() -> ExitCode {
@@ -36,6 +48,10 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Data(cmd) => data::run(cmd),
         Command::Simulate(args) => simulate::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Evaluate(args) => evaluate::run(args),
+        Command::InferGraph(args) => infer_graph::run(args),
+        Command::Predict(args) => predict::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

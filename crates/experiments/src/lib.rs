@@ -48,8 +48,10 @@
 //! let out = tempfile::tempdir()?;
 //! let opts = runner::RunOptions { out: out.path().into(), ..Default::default() };
 //! let res = runner::run_with_data(&profile, &data, &opts)?;
-//! // The persistence reference ran; families not in this build are reported as not run.
-//! assert_eq!(res.work.evaluated, 5); // hold-last on Testsets 0–4
+//! // The persistence reference ran on Testsets 0–4; the trained families have no
+//! // [models.<family>] table in this profile, so their cells failed with a message naming it.
+//! assert_eq!(res.work.evaluated, 5);
+//! assert!(res.work.failed > 0);
 //! let md = std::fs::read_to_string(report::write(&res, &out.path().join("doc"))?)?;
 //! assert!(md.contains("Table 6.1"));
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -60,12 +62,14 @@ pub mod data;
 pub mod error;
 pub mod eval;
 pub mod experiments;
+pub mod families;
 pub mod figures;
 pub mod profile;
 pub mod registry;
 pub mod regress;
 pub mod report;
 pub mod runner;
+pub mod standalone;
 pub mod store;
 pub mod synthetic;
 

@@ -15,7 +15,7 @@ use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 use smg_data::{Dataset, ForecastInput, ForwardModel, HoldLast, ModelError, WindowSpec};
 
-use crate::error::{ExpError, Result};
+use crate::error::Result;
 use crate::profile::FamilySettings;
 
 /// The model families of the thesis (plus the persistence reference).
@@ -227,22 +227,8 @@ pub struct FitRequest<'a> {
 
 /// Whether `kind` can be trained and loaded in this build; `Err` holds the reason.
 pub fn available(kind: ModelKind) -> std::result::Result<(), String> {
-    match kind {
-        ModelKind::HoldLast => Ok(()),
-        ModelKind::Linear | ModelKind::Mlp | ModelKind::Lstm => Err(
-            "the baselines crate (smg-baselines) is not part of this build at this revision".into(),
-        ),
-        ModelKind::NriMlp | ModelKind::NriRnn => {
-            Err("the NRI crate (smg-gnn) is not part of this build at this revision".into())
-        }
-    }
-}
-
-fn unavailable(kind: ModelKind) -> ExpError {
-    ExpError::Unavailable {
-        model: kind.name().into(),
-        reason: available(kind).err().unwrap_or_default(),
-    }
+    let _ = kind;
+    Ok(())
 }
 
 /// Trains `req.spec`.
@@ -258,17 +244,23 @@ pub fn fit(req: &FitRequest<'_>) -> Result<(Box<dyn TrainedModel>, FitSummary)> 
                 seconds: 0.0,
             },
         )),
-        kind => Err(unavailable(kind)),
+        _ => crate::families::fit(req),
     }
 }
 
 /// Loads a model trained by [`fit`] and saved with [`TrainedModel::save`] into `dir`.
 pub fn load(spec: &ModelSpec, dir: &Path) -> Result<Box<dyn TrainedModel>> {
-    let _ = dir;
-    match spec.kind {
-        ModelKind::HoldLast => Ok(Box::new(HoldLast)),
-        kind => Err(unavailable(kind)),
-    }
+    crate::families::load(spec, dir)
+}
+
+/// Ground-truth frames `spec` is given before predicting (its burn-in), out of `context`.
+pub fn context_for(spec: &ModelSpec, context: usize) -> usize {
+    crate::families::context_for(spec, context)
+}
+
+/// A test set as `spec` must see it (e.g. directed edge types for K = 3 NRI).
+pub fn eval_data<'a>(spec: &ModelSpec, ds: &'a Dataset) -> Result<std::borrow::Cow<'a, Dataset>> {
+    crate::families::eval_data(spec, ds)
 }
 
 #[cfg(test)]

@@ -446,11 +446,18 @@ fn run_cell(
         }
     };
     cell.params = Some(model.num_params());
+    // Every model predicts the same frames; only its burn-in (context) differs.
+    let ctx = registry::context_for(&cell.spec, eval_spec.context);
+    let model_spec = WindowSpec {
+        context: ctx,
+        first_start: eval_spec.first_start + (eval_spec.context - ctx),
+        ..eval_spec.clone()
+    };
     for &set in sets {
         let eval_key = store::config_key(&EvalKey {
             train: &key,
             set,
-            windows: eval_spec,
+            windows: &model_spec,
             batch: profile.protocol.eval_batch,
         })?;
         let path = dir.join(format!("eval-{set}.json"));
@@ -460,10 +467,11 @@ fn run_cell(
                 m
             }
             None => {
+                let test = registry::eval_data(&cell.spec, data.test(set)?)?;
                 let m = eval::evaluate(
                     model.as_ref(),
-                    data.test(set)?,
-                    eval_spec,
+                    &test,
+                    &model_spec,
                     profile.protocol.eval_batch,
                     data.mm2_factor(),
                 )?;

@@ -15,7 +15,7 @@ fn profile(eval_stride: usize) -> Profile {
         &format!(
             r#"
 name = "unit"
-seeds = 2
+seeds = 1
 [data]
 valid_every = 4
 [protocol]
@@ -28,10 +28,30 @@ eval_batch = 7
 prediction_steps = 10
 prediction_step_sweep = [5, 10]
 edge_type_sweep = [2, 3]
-[models.mlp]
-hidden = 8
+[models.linear]
+hidden = 4
 epochs = 1
-batch_size = 4
+batch_size = 8
+lr = 1e-3
+[models.mlp]
+hidden = 4
+epochs = 2
+batch_size = 8
+lr = 1e-3
+[models.lstm]
+hidden = 4
+epochs = 1
+batch_size = 8
+lr = 1e-3
+[models.nri-mlp]
+hidden = 4
+epochs = 1
+batch_size = 8
+lr = 1e-3
+[models.nri-rnn]
+hidden = 4
+epochs = 2
+batch_size = 8
 lr = 1e-3
 "#
         ),
@@ -74,13 +94,41 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
     let p = profile(20);
     let d = data(&p);
     let first = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
-    assert_eq!(first.work.trained, 1); // the reference, through the same cell path
-    assert_eq!(first.work.evaluated, 5);
-    assert!(first.work.not_run > 0);
+    let planned: usize = first.cells.iter().map(|c| c.evals.len()).sum();
+    assert_eq!(first.work.trained, first.cells.len());
+    assert_eq!(first.work.evaluated, planned);
+    assert_eq!((first.work.not_run, first.work.failed), (0, 0), "{:?}", first.cells);
     let again = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
-    assert_eq!((again.work.trained, again.work.loaded), (0, 1));
-    assert_eq!((again.work.evaluated, again.work.reused), (0, 5));
+    assert_eq!((again.work.trained, again.work.loaded), (0, first.cells.len()));
+    assert_eq!((again.work.evaluated, again.work.reused), (0, planned));
     assert_eq!(regress::collect(&first), regress::collect(&again));
+
+    // A training interrupted after its last checkpoint but before `trained.json`: it resumes
+    // from the checkpoint and reproduces the same model bit for bit.
+    let nri = first
+        .cells
+        .iter()
+        .find(|c| c.spec.kind == smg_experiments::registry::ModelKind::NriRnn && !c.spec.supervised)
+        .unwrap();
+    let nri_dir = dir
+        .path()
+        .join("unit/cells")
+        .join(nri.spec.slug())
+        .join(format!("seed0-{}", nri.key));
+    std::fs::remove_file(nri_dir.join("trained.json")).unwrap();
+    for e in std::fs::read_dir(&nri_dir).unwrap() {
+        let e = e.unwrap().path();
+        if e.file_name().unwrap().to_string_lossy().starts_with("eval-") {
+            std::fs::remove_file(e).unwrap();
+        }
+    }
+    let resumed = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!(resumed.work.trained, 1);
+    assert_eq!(resumed.work.evaluated, nri.evals.len());
+    let (a, b) = (regress::collect(&first), regress::collect(&resumed));
+    for (k, v) in &a {
+        assert_eq!(v.to_bits(), b[k].to_bits(), "{k}");
+    }
 
     // An interrupted run: one evaluation record is missing -> only it is recomputed.
     let cell = first
@@ -95,19 +143,19 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
         .join(format!("seed0-{}", cell.key));
     std::fs::remove_file(cell_dir.join("eval-testset3.json")).unwrap();
     let resumed = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
-    assert_eq!((resumed.work.evaluated, resumed.work.reused), (1, 4));
+    assert_eq!((resumed.work.evaluated, resumed.work.reused), (1, planned - 1));
     assert_eq!(regress::collect(&first), regress::collect(&resumed));
 
     // A changed evaluation protocol re-evaluates everything.
     let changed = runner::run_with_data(&profile(5), &d, &opts(dir.path())).unwrap();
-    assert_eq!(changed.work.evaluated, 5);
+    assert_eq!((changed.work.evaluated, changed.work.trained), (planned, 0));
     assert_ne!(regress::collect(&first), regress::collect(&changed));
 
     // Changed data (another key) retrains.
     let mut d2 = d.clone();
     d2.key = "other".into();
     let retrained = runner::run_with_data(&p, &d2, &opts(dir.path())).unwrap();
-    assert_eq!(retrained.work.trained, 1);
+    assert_eq!(retrained.work.trained, first.cells.len());
 
     // A damaged record is an error naming the file, never silently used.
     std::fs::write(cell_dir.join("eval-testset1.json"), "{ torn").unwrap();
@@ -165,7 +213,6 @@ fn report_has_every_table_marks_missing_rows_and_draws_figures() {
     ] {
         assert!(md.contains(t), "{t} missing");
     }
-    assert!(md.contains("not run"));
     assert!(md.contains("7.987e-4")); // thesis LINEAR MSE_5 alongside
     assert!(md.contains("git revision: `test`"));
     for id in [
@@ -185,7 +232,8 @@ fn report_has_every_table_marks_missing_rows_and_draws_figures() {
     }
     let g = std::fs::read_to_string(out.join("figures/fig6_5.svg")).unwrap();
     assert!(g.matches("<circle").count() >= 12, "12 nodes drawn");
-    assert!(!out.join("figures/fig6_6.svg").exists()); // NRI not in this build: not faked
+    assert!(out.join("figures/fig6_6.svg").exists());
+    assert!(g.contains("(b) supervised") && g.contains("(c) unsupervised"));
     let cfg: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
     assert_eq!(cfg["revision"], "test");
@@ -224,5 +272,5 @@ fn regression_names_the_metric_that_moved() {
     let claims = regress::claims(&res);
     let sanity = &claims[0];
     assert_eq!(sanity.status, ClaimStatus::Pass, "{sanity:?}");
-    assert!(claims.iter().any(|c| c.status == ClaimStatus::Skipped));
+    assert!(claims.iter().all(|c| c.status != ClaimStatus::Skipped), "{claims:?}");
 }

@@ -1,0 +1,108 @@
+//! `smg evaluate`: score a trained model on a data set file.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use smg_experiments::standalone;
+
+/// Evaluate a trained model (a directory written by `smg train`) on a data set file.
+///
+/// Every window of every sample is rolled out HORIZON steps on the model's own predictions
+/// with the known actions, through the same metric code as `cargo xtask experiments`: MSE_k
+/// (mean over the first k steps, in the model's normalised units and in mm² when the data
+/// are positions), MSE_dist (thesis Eq. 6.2) and, for NRI models on data with edges, edge
+/// accuracy and F1 with fixed labels and under the best label permutation.
+#[derive(Debug, Args)]
+pub struct EvaluateArgs {
+    /// Model directory (written by `smg train`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Data set (.smg).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Steps to roll out.
+    #[arg(long, default_value_t = 10)]
+    pub horizon: usize,
+    /// Distance between window starts (0: one window per sample).
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `smg evaluate`.
+pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
+    let data = crate::train::load_data(&a.data, "--data")?;
+    let m = standalone::evaluate(&a.checkpoint, &data, a.horizon, a.stride).with_context(|| {
+        format!(
+            "evaluating {} on {}",
+            a.checkpoint.display(),
+            a.data.display()
+        )
+    })?;
+    let mut mse = serde_json::Map::new();
+    let mut ks: Vec<usize> = [1, 5, 10, 25, 50]
+        .into_iter()
+        .filter(|&k| k <= m.horizon)
+        .collect();
+    if !ks.contains(&m.horizon) {
+        ks.push(m.horizon);
+    }
+    for &k in &ks {
+        mse.insert(format!("mse_{k}"), m.mse_k(k)?.into());
+    }
+    let dist = m.mse_dist_k(m.horizon)?;
+    let mut out = serde_json::json!({
+        "checkpoint": a.checkpoint.display().to_string(),
+        "data": a.data.display().to_string(),
+        "windows": m.windows,
+        "horizon": m.horizon,
+        "mse": mse,
+        "per_step": m.steps.mse_k_curve(),
+        "cumulative": m.steps.cumulative(),
+        "mse_dist": dist,
+        "mse_mm2": m.mm2_factor.map(|f| m.mse_k(m.horizon).map(|v| v * f)).transpose()?,
+    });
+    if let Some(e) = &m.edges
+        && let Some(o) = out.as_object_mut()
+    {
+        o.insert("edge_types".into(), e.num_types.into());
+        o.insert("edge_accuracy".into(), serde_json::json!(e.edge_accuracy));
+        o.insert("edge_f1".into(), serde_json::json!(e.edge_f1));
+        o.insert(
+            "edge_accuracy_perm".into(),
+            serde_json::json!(e.edge_accuracy_perm),
+        );
+        o.insert("edge_f1_perm".into(), serde_json::json!(e.edge_f1_perm));
+        o.insert("edge_permutation".into(), serde_json::json!(e.permutation));
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!("{} windows, {} steps", m.windows, m.horizon);
+    for &k in &ks {
+        println!("MSE_{k:<3} {:.4e}", m.mse_k(k)?);
+    }
+    if let Some(d) = dist {
+        println!("MSE_dist,{} {d:.4e}", m.horizon);
+    }
+    if let Some(f) = m.mm2_factor {
+        println!("MSE_{} [mm²] {:.4}", m.horizon, m.mse_k(m.horizon)? * f);
+    }
+    if let Some(e) = &m.edges {
+        let f = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.4}"));
+        println!(
+            "edges (K = {}): accuracy {}  F1 {}  | best permutation {:?}: accuracy {}  F1 {}",
+            e.num_types,
+            f(e.edge_accuracy),
+            f(e.edge_f1),
+            e.permutation,
+            f(e.edge_accuracy_perm),
+            f(e.edge_f1_perm)
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! `smg predict`: roll a trained model out on one window of a sample.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use smg_experiments::standalone;
+
+/// Roll a trained model out HORIZON steps after the context window starting at frame START
+/// of one sample, and print (or write) the predicted and true states in the data's units.
+///
+/// The model sees the context frames START … START + context − 1 (its own burn-in out of
+/// them) and the known actions; output rows: step, frame, node, predicted state…, true
+/// state… (CSV), or JSON with `prediction` and `truth` [H][N][Ds].
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// Model directory (written by `smg train`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Data set (.smg).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Sample index.
+    #[arg(long, default_value_t = 0)]
+    pub sample: usize,
+    /// First context frame.
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
+    /// Steps to predict.
+    #[arg(long, default_value_t = 10)]
+    pub horizon: usize,
+    /// Print JSON instead of CSV.
+    #[arg(long)]
+    pub json: bool,
+    /// Write to this file instead of standard output.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `smg predict`.
+pub fn run(a: PredictArgs) -> anyhow::Result<()> {
+    let data = crate::train::load_data(&a.data, "--data")?;
+    let (pred, truth) = standalone::predict(&a.checkpoint, &data, a.sample, a.start, a.horizon)
+        .with_context(|| format!("predicting sample {} from frame {}", a.sample, a.start))?;
+    let s = pred.shape;
+    let (rec, _) = standalone::load(&a.checkpoint)?;
+    let first = a.start + rec.context;
+    let text = if a.json {
+        let nest = |t: &smg_data::StateTensor| -> Vec<Vec<Vec<f32>>> {
+            (0..s.frames)
+                .map(|h| (0..s.nodes).map(|n| t.at(0, h, n).to_vec()).collect())
+                .collect()
+        };
+        serde_json::to_string_pretty(&serde_json::json!({
+            "sample": a.sample, "first_predicted_frame": first,
+            "prediction": nest(&pred), "truth": nest(&truth),
+        }))? + "\n"
+    } else {
+        let mut out = String::from("step,frame,node");
+        for d in 0..s.dims {
+            out.push_str(&format!(",pred_{d}"));
+        }
+        for d in 0..s.dims {
+            out.push_str(&format!(",true_{d}"));
+        }
+        out.push('\n');
+        for h in 0..s.frames {
+            for n in 0..s.nodes {
+                let p: Vec<String> = pred.at(0, h, n).iter().map(f32::to_string).collect();
+                let t: Vec<String> = truth.at(0, h, n).iter().map(f32::to_string).collect();
+                out.push_str(&format!(
+                    "{},{},{n},{},{}\n",
+                    h + 1,
+                    first + h,
+                    p.join(","),
+                    t.join(",")
+                ));
+            }
+        }
+        out
+    };
+    match &a.out {
+        Some(p) => smg_experiments::store::write_atomic(p, text.as_bytes())
+            .with_context(|| format!("writing {}", p.display()))?,
+        None => print!("{text}"),
+    }
+    Ok(())
+}

@@ -1,0 +1,431 @@
+//! The adapters of the model families: how a [`ModelSpec`] and the profile's
+//! [`FamilySettings`] become each crate's own configuration, and how its trained models are
+//! wrapped as [`TrainedModel`]s.
+//!
+//! Settings map as follows (`extra` is then merged into the family's serde config, so any
+//! field of it can be set from a profile):
+//!
+//! | family | hidden | epochs, batch_size, lr, patience | prediction step | context |
+//! |---|---|---|---|---|
+//! | LINEAR (`smg_baselines::LinearConfig`) | — (closed form) | only with `extra.refine` | `selection.horizon` | its 5 + 6 input frames |
+//! | MLP (`MlpConfig`) | `hidden = [h, h]` | `train.*` | `train.windows.horizon` | its input frames |
+//! | LSTM (`LstmConfig`) | `hidden` | `train.*` | `train.windows.horizon` | burn-in `min(50, context)` |
+//! | NRI (`smg_gnn::NriTrainConfig`) | encoder and decoder hidden | `train.*` (Adam) | `prediction_steps` | 5 frames (RNN burn-in), 1 (MLP decoder) |
+//!
+//! Training is driven one epoch per call (`max_epochs_this_run = 1`) and resumed from the
+//! family's checkpoint in the cell directory, which both draws the per-training progress bar
+//! and makes an interrupted training continue exactly where it stopped (smg-nn's resume is
+//! bit-identical).
+
+use std::path::Path;
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use smg_baselines::{
+    FitOptions, LinearConfig, LinearModel, LstmConfig, LstmModel, MlpConfig, MlpModel,
+};
+use smg_data::{ForecastInput, ForwardModel, ModelError, StateTensor};
+use smg_gnn::{DecoderKind, Nri, NriTrainConfig, Supervision};
+
+use crate::error::{ExpError, Result};
+use crate::profile::FamilySettings;
+use crate::registry::{
+    EdgeProbabilities, FitRequest, FitSummary, ModelKind, ModelSpec, TrainedModel,
+};
+
+/// Burn-in of the LSTM in the thesis (§5.2.3).
+pub const LSTM_BURN_IN: usize = 50;
+/// Burn-in of the NRI-rnn decoder in the thesis (§6.2.1: "the 5 time steps before").
+pub const NRI_RNN_BURN_IN: usize = 5;
+
+/// Checkpoint file of a training inside the cell's model directory.
+pub const TRAIN_CHECKPOINT: &str = "train.ckpt";
+
+/// Ground-truth frames the model is given before it predicts, out of the protocol's
+/// `context` (the predicted frames are the same for every model; only the burn-in differs).
+pub fn context_for(spec: &ModelSpec, context: usize) -> usize {
+    match spec.kind {
+        ModelKind::Lstm => LSTM_BURN_IN.min(context),
+        ModelKind::NriRnn => NRI_RNN_BURN_IN.min(context),
+        ModelKind::NriMlp => 1,
+        ModelKind::HoldLast | ModelKind::Linear | ModelKind::Mlp => context,
+    }
+}
+
+fn merge(base: &mut serde_json::Value, extra: &serde_json::Value) {
+    match (base, extra) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(e)) => {
+            for (k, v) in e {
+                match b.get_mut(k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, e) => *b = e.clone(),
+    }
+}
+
+/// `base` with `settings.extra` merged in, as the family's config type.
+fn with_extra<T: Serialize + DeserializeOwned>(
+    kind: ModelKind,
+    base: &T,
+    settings: &FamilySettings,
+) -> Result<T> {
+    let mut v = serde_json::to_value(base).map_err(|e| {
+        ExpError::config(
+            format!("models.{}", kind.name()),
+            "a serialisable config",
+            e,
+        )
+    })?;
+    merge(&mut v, &serde_json::Value::Object(settings.extra.clone()));
+    serde_json::from_value(v).map_err(|e| {
+        ExpError::config(
+            format!("models.{}.extra", kind.name()),
+            format!("fields of the {} configuration", kind.display()),
+            e,
+        )
+    })
+}
+
+fn family_err(spec: &ModelSpec, e: impl std::fmt::Display) -> ExpError {
+    ExpError::Training {
+        model: spec.label(),
+        message: e.to_string(),
+    }
+}
+
+fn settings_of<'a>(req: &FitRequest<'a>) -> Result<&'a FamilySettings> {
+    req.settings.ok_or_else(|| {
+        ExpError::config(
+            format!("models.{}", req.spec.kind.name()),
+            "training settings",
+            "none",
+        )
+    })
+}
+
+fn train_settings(
+    base: smg_baselines::TrainSettings,
+    s: &FamilySettings,
+    req: &FitRequest<'_>,
+) -> smg_baselines::TrainSettings {
+    smg_baselines::TrainSettings {
+        epochs: s.epochs,
+        batch_size: s.batch_size,
+        lr: s.lr,
+        patience: s.patience,
+        seed: req.seed,
+        windows: smg_baselines::Windows {
+            horizon: req.spec.prediction_steps,
+            stride: req.windows.stride,
+            first_start: 0,
+        },
+        ..base
+    }
+}
+
+/// The effective configuration of a baseline (for `cell.json`).
+pub fn baseline_config(req: &FitRequest<'_>) -> Result<serde_json::Value> {
+    let s = settings_of(req)?;
+    let v = match req.spec.kind {
+        ModelKind::Linear => serde_json::to_value(linear_config(req, s)?),
+        ModelKind::Mlp => serde_json::to_value(mlp_config(req, s)?),
+        ModelKind::Lstm => serde_json::to_value(lstm_config(req, s)?),
+        _ => serde_json::to_value(nri_config(req, s)?),
+    };
+    v.map_err(|e| family_err(req.spec, e))
+}
+
+fn linear_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LinearConfig> {
+    let base = LinearConfig {
+        selection: smg_baselines::Windows {
+            horizon: req.spec.prediction_steps,
+            stride: req.windows.stride,
+            first_start: 0,
+        },
+        ..LinearConfig::default()
+    };
+    with_extra(ModelKind::Linear, &base, s)
+}
+
+fn mlp_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<MlpConfig> {
+    let d = MlpConfig::default();
+    let base = MlpConfig {
+        hidden: vec![s.hidden, s.hidden],
+        train: train_settings(d.train.clone(), s, req),
+        ..d
+    };
+    with_extra(ModelKind::Mlp, &base, s)
+}
+
+fn lstm_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LstmConfig> {
+    let d = LstmConfig::default();
+    let base = LstmConfig {
+        hidden: s.hidden,
+        burn_in: context_for(req.spec, req.windows.context),
+        train: train_settings(d.train.clone(), s, req),
+        ..d
+    };
+    with_extra(ModelKind::Lstm, &base, s)
+}
+
+fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig> {
+    let d = NriTrainConfig::default();
+    let ctx = context_for(req.spec, req.windows.context);
+    let encoder = req.windows.encoder.map_or(req.windows.context, |r| r.len);
+    let base = NriTrainConfig {
+        model: smg_gnn::NriConfig {
+            edge_types: req.spec.edge_types,
+            encoder_hidden: s.hidden,
+            decoder_hidden: s.hidden,
+            decoder: if req.spec.kind == ModelKind::NriMlp {
+                DecoderKind::Mlp
+            } else {
+                DecoderKind::Rnn
+            },
+            supervision: if req.spec.supervised {
+                Supervision::Supervised
+            } else {
+                Supervision::Unsupervised
+            },
+            init_seed: req.seed,
+            ..d.model.clone()
+        },
+        encoder_start: 0,
+        encoder_frames: encoder,
+        context: ctx,
+        prediction_steps: req.spec.prediction_steps,
+        first_start: req.windows.context - ctx,
+        stride: req.windows.stride,
+        max_windows_per_sample: req.windows.max_per_sample,
+        train: smg_nn::TrainConfig {
+            epochs: s.epochs,
+            batch_size: s.batch_size,
+            seed: req.seed,
+            patience: s.patience,
+            optimizer: smg_nn::OptimizerConfig::Adam {
+                lr: s.lr,
+                weight_decay: 0.0,
+            },
+            ..d.train.clone()
+        },
+    };
+    with_extra(req.spec.kind, &base, s)
+}
+
+/// A baseline model as a [`TrainedModel`].
+struct Baseline<M> {
+    model: M,
+    save: fn(&M, &Path) -> smg_baselines::Result<()>,
+}
+
+impl<M: ForwardModel> ForwardModel for Baseline<M> {
+    fn name(&self) -> &str {
+        self.model.name()
+    }
+    fn num_params(&self) -> usize {
+        self.model.num_params()
+    }
+    fn predict(&self, input: &ForecastInput) -> std::result::Result<StateTensor, ModelError> {
+        self.model.predict(input)
+    }
+}
+
+impl<M: ForwardModel + Send + Sync> TrainedModel for Baseline<M> {
+    fn save(&self, dir: &Path) -> Result<()> {
+        (self.save)(&self.model, dir).map_err(|e| ExpError::io("save model to", dir, e))
+    }
+}
+
+/// An NRI model as a [`TrainedModel`] (with graphs).
+struct NriModel(Nri);
+
+impl ForwardModel for NriModel {
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+    fn num_params(&self) -> usize {
+        self.0.num_params()
+    }
+    fn predict(&self, input: &ForecastInput) -> std::result::Result<StateTensor, ModelError> {
+        self.0.predict(input)
+    }
+}
+
+impl TrainedModel for NriModel {
+    fn edge_probabilities(
+        &self,
+        input: &ForecastInput,
+    ) -> Option<std::result::Result<EdgeProbabilities, ModelError>> {
+        Some(self.0.infer_graph(input).map(|p| EdgeProbabilities {
+            batch: p.batch,
+            edges: p.nodes * p.nodes.saturating_sub(1),
+            types: p.types,
+            data: p.probs,
+        }))
+    }
+    fn save(&self, dir: &Path) -> Result<()> {
+        self.0
+            .save(dir)
+            .map_err(|e| ExpError::io("save model to", dir, e))
+    }
+}
+
+fn summary(t: Option<&smg_nn::TrainReport>) -> FitSummary {
+    FitSummary {
+        epochs_done: t.map_or(0, |t| t.epochs_done),
+        best_epoch: t.and_then(|t| t.best_epoch),
+        best_valid: t.map(|t| t.best_valid).filter(|v| v.is_finite()),
+        stopped_early: t.is_some_and(|t| t.stopped_early),
+        seconds: 0.0,
+    }
+}
+
+/// Trains a baseline or NRI model (see the module docs).
+pub fn fit(req: &FitRequest<'_>) -> Result<(Box<dyn TrainedModel>, FitSummary)> {
+    let s = settings_of(req)?;
+    let ckpt = req.dir.join(TRAIN_CHECKPOINT);
+    let opts = FitOptions {
+        checkpoint: Some(ckpt.clone()),
+        max_epochs_this_run: Some(1),
+        progress: false,
+    };
+    let bar = req.progress;
+    bar.set_length(s.epochs as u64);
+    macro_rules! epochs {
+        ($fit:expr, $report:expr) => {{
+            loop {
+                let out = $fit.map_err(|e| family_err(req.spec, e))?;
+                let rep: Option<smg_nn::TrainReport> = $report(&out);
+                bar.set_position(rep.as_ref().map_or(s.epochs, |r| r.epochs_done) as u64);
+                if let Some(r) = &rep {
+                    bar.set_message(format!(
+                        "{} seed {}: valid {:.3e}",
+                        req.spec.label(),
+                        req.seed,
+                        r.valid_losses.last().copied().unwrap_or(f64::NAN)
+                    ));
+                }
+                if rep.as_ref().is_none_or(|r| r.finished) {
+                    break (out, rep);
+                }
+            }
+        }};
+    }
+    match req.spec.kind {
+        ModelKind::Linear => {
+            let cfg = linear_config(req, s)?;
+            let (out, rep) = epochs!(
+                LinearModel::fit(req.train, req.valid, &cfg, &opts),
+                |o: &smg_baselines::Trained<LinearModel>| o.report.train.clone()
+            );
+            Ok((
+                Box::new(Baseline {
+                    model: out.model,
+                    save: LinearModel::save,
+                }),
+                summary(rep.as_ref()),
+            ))
+        }
+        ModelKind::Mlp => {
+            let cfg = mlp_config(req, s)?;
+            let (out, rep) = epochs!(
+                MlpModel::fit(req.train, req.valid, &cfg, &opts),
+                |o: &smg_baselines::Trained<MlpModel>| o.report.train.clone()
+            );
+            Ok((
+                Box::new(Baseline {
+                    model: out.model,
+                    save: MlpModel::save,
+                }),
+                summary(rep.as_ref()),
+            ))
+        }
+        ModelKind::Lstm => {
+            let cfg = lstm_config(req, s)?;
+            let (out, rep) = epochs!(
+                LstmModel::fit(req.train, req.valid, &cfg, &opts),
+                |o: &smg_baselines::Trained<LstmModel>| o.report.train.clone()
+            );
+            Ok((
+                Box::new(Baseline {
+                    model: out.model,
+                    save: LstmModel::save,
+                }),
+                summary(rep.as_ref()),
+            ))
+        }
+        ModelKind::NriMlp | ModelKind::NriRnn => {
+            let mut cfg = nri_config(req, s)?;
+            cfg.train.checkpoint = Some(ckpt);
+            cfg.train.max_epochs_this_run = Some(1);
+            cfg.train.progress = false;
+            let (train, valid) = nri_data(req.spec, req.train, req.valid)?;
+            let ((model, _), rep) = epochs!(smg_gnn::fit(&train, &valid, &cfg), |o: &(
+                Nri,
+                smg_nn::TrainReport
+            )| {
+                Some(o.1.clone())
+            });
+            Ok((Box::new(NriModel(model)), summary(rep.as_ref())))
+        }
+        ModelKind::HoldLast => Err(family_err(req.spec, "the reference is not trained")),
+    }
+}
+
+/// The data an NRI model of `spec` sees: for K = 3 the undirected ground truth becomes the
+/// thesis' three types (no edge / toward the tip / toward the base, from frame 0 positions).
+fn nri_data(
+    spec: &ModelSpec,
+    train: &smg_data::Dataset,
+    valid: &smg_data::Dataset,
+) -> Result<(smg_data::Dataset, smg_data::Dataset)> {
+    Ok((
+        eval_data(spec, train)?.into_owned(),
+        eval_data(spec, valid)?.into_owned(),
+    ))
+}
+
+/// The test data as `spec` must see it (K = 3 NRI: directed edge types; otherwise as is).
+pub fn eval_data<'a>(
+    spec: &ModelSpec,
+    ds: &'a smg_data::Dataset,
+) -> Result<std::borrow::Cow<'a, smg_data::Dataset>> {
+    if spec.kind.is_nri() && spec.edge_types == 3 && ds.edges().is_some() {
+        smg_gnn::directed_edge_types(ds, 1, 0)
+            .map(std::borrow::Cow::Owned)
+            .map_err(|e| family_err(spec, e))
+    } else {
+        Ok(std::borrow::Cow::Borrowed(ds))
+    }
+}
+
+/// Loads a model saved by [`fit`].
+pub fn load(spec: &ModelSpec, dir: &Path) -> Result<Box<dyn TrainedModel>> {
+    let err = |e: &dyn std::fmt::Display| ExpError::Corrupt {
+        path: dir.to_path_buf(),
+        message: format!("cannot load {}: {e}", spec.label()),
+    };
+    Ok(match spec.kind {
+        ModelKind::Linear => Box::new(Baseline {
+            model: LinearModel::load(dir).map_err(|e| err(&e))?,
+            save: LinearModel::save,
+        }),
+        ModelKind::Mlp => Box::new(Baseline {
+            model: MlpModel::load(dir).map_err(|e| err(&e))?,
+            save: MlpModel::save,
+        }),
+        ModelKind::Lstm => Box::new(Baseline {
+            model: LstmModel::load(dir).map_err(|e| err(&e))?,
+            save: LstmModel::save,
+        }),
+        ModelKind::NriMlp | ModelKind::NriRnn => {
+            Box::new(NriModel(Nri::load(dir).map_err(|e| err(&e))?))
+        }
+        ModelKind::HoldLast => Box::new(smg_data::HoldLast),
+    })
+}
