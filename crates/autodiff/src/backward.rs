@@ -495,6 +495,19 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
                     }
                 }
             }
+            Op::GatherAdd { a, b, start, len } => {
+                let (s0, l) = (start as usize, len as usize);
+                for (var, idx) in [(a, &indices[s0..s0 + l]), (b, &indices[s0 + l..s0 + 2 * l])] {
+                    if let Some(d) = slot_zeroed!(var) {
+                        for (k, &src) in idx.iter().enumerate() {
+                            for (d, &x) in d.col_as_slice_mut(src).iter_mut().zip(g.col_as_slice(k))
+                            {
+                                *d += x;
+                            }
+                        }
+                    }
+                }
+            }
             Op::StraightThrough { grad_to } => {
                 if let Some((d, f)) = slot!(grad_to) {
                     acc1(d, f, &g, |x| x);

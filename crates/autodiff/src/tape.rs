@@ -93,6 +93,12 @@ pub(crate) enum Op<T> {
         start: u32,
         len: u32,
     },
+    GatherAdd {
+        a: u32,
+        b: u32,
+        start: u32,
+        len: u32,
+    },
     StraightThrough {
         grad_to: u32,
     },
@@ -1009,6 +1015,56 @@ impl<T: Scalar> Tape<T> {
                 a: ia,
                 start,
                 len: index.len() as u32,
+            },
+            out,
+            rg,
+        )
+    }
+
+    /// `gather_cols(a, ia) + gather_cols(b, ib)` in one pass: column `k` of the result is
+    /// `a[:, ia[k]] + b[:, ib[k]]`. Message passing uses it for an edge layer's first product,
+    /// `W_s·x[src] + W_r·x[dst]`, without materialising the two gathers.
+    ///
+    /// # Panics
+    /// If the row counts or index lengths differ, or an index is out of range.
+    pub fn gather_add_cols(&mut self, a: Var, ia: &[usize], b: Var, ib: &[usize]) -> Var {
+        let (xa, xb) = (self.id(a), self.id(b));
+        let (r, ca) = (self.val(xa).nrows(), self.val(xa).ncols());
+        let (rb, cb) = (self.val(xb).nrows(), self.val(xb).ncols());
+        assert!(
+            r == rb && ia.len() == ib.len(),
+            "smg-autodiff gather_add_cols: {r}x{ca} and {rb}x{cb} with {} and {} indices",
+            ia.len(),
+            ib.len()
+        );
+        if let Some(&bad) = ia.iter().find(|&&k| k >= ca) {
+            panic!("smg-autodiff gather_add_cols: index {bad} out of range for {r}x{ca} matrix");
+        }
+        if let Some(&bad) = ib.iter().find(|&&k| k >= cb) {
+            panic!("smg-autodiff gather_add_cols: index {bad} out of range for {rb}x{cb} matrix");
+        }
+        let start = self.indices.len() as u32;
+        self.indices.extend_from_slice(ia);
+        self.indices.extend_from_slice(ib);
+        let mut out = self.pool.take(r, ia.len());
+        let (am, bm) = (self.val(xa), self.val(xb));
+        for (k, (&i, &j)) in ia.iter().zip(ib).enumerate() {
+            for ((o, &x), &y) in out
+                .col_as_slice_mut(k)
+                .iter_mut()
+                .zip(am.col_as_slice(i))
+                .zip(bm.col_as_slice(j))
+            {
+                *o = x + y;
+            }
+        }
+        let rg = self.rg(xa) || self.rg(xb);
+        self.push(
+            Op::GatherAdd {
+                a: xa,
+                b: xb,
+                start,
+                len: ia.len() as u32,
             },
             out,
             rg,

@@ -269,6 +269,12 @@ fn gather_and_scatter() {
     check("scatter_add_cols_nx1", &[(4, 1)], -1.0, 1.0, |t, v| {
         t.scatter_add_cols(v[0], &[2], 3)
     });
+    check("gather_add_cols", &[(2, 4), (2, 3)], -1.0, 1.0, |t, v| {
+        t.gather_add_cols(v[0], &idx, v[1], &[2, 2, 0, 1, 1, 0, 2])
+    });
+    check("gather_add_cols_same", &[(3, 4)], -1.0, 1.0, |t, v| {
+        t.gather_add_cols(v[0], &idx, v[0], &[1, 1, 0, 2, 3, 3, 0])
+    });
     // A message-passing round trip: node → edge → node.
     let src = [1usize, 2, 0, 2, 0, 1];
     let dst = [0usize, 0, 1, 1, 2, 2];

@@ -27,9 +27,7 @@ pub(crate) fn edge_first_layer<T: Scalar>(
     let wr = fc.weight_cols(s, p, d, d);
     let a = s.tape.matmul(ws, x);
     let b = s.tape.matmul(wr, x);
-    let ea = s.tape.gather_cols(a, &g.src);
-    let eb = s.tape.gather_cols(b, &g.dst);
-    let mut y = s.tape.add(ea, eb);
+    let mut y = s.tape.gather_add_cols(a, &g.src, b, &g.dst);
     if let Some(e) = extra {
         let de = s.tape.shape(e).0;
         let we = fc.weight_cols(s, p, 2 * d, de);
