@@ -84,5 +84,6 @@ fn supervised_encoder_recovers_the_chain_graph_on_testset0() {
     let m = EdgeMetrics::compute(&view).unwrap();
     let f1 = m.fixed.pooled.f1.unwrap();
     let acc = m.fixed.pooled.accuracy.unwrap();
+    eprintln!("Testset 0: edge F1 {f1:.4}, accuracy {acc:.4}");
     assert!(f1 >= 0.98, "Testset 0 edge F1 {f1:.4} (accuracy {acc:.4})");
 }
