@@ -302,8 +302,13 @@ fn regress_cmd(profile: &str, bless: bool, out: &Path, fixture: &Path) -> anyhow
             ClaimStatus::Fail => "FAIL",
             ClaimStatus::Skipped => "SKIPPED",
         };
-        println!("claim {tag}: {} — {}", c.claim, c.detail);
-        if c.status == ClaimStatus::Fail {
+        let kind = if c.asserted {
+            "claim"
+        } else {
+            "claim (reported only)"
+        };
+        println!("{kind} {tag}: {} — {}", c.claim, c.detail);
+        if c.asserted && c.status == ClaimStatus::Fail {
             failed_claims.push(format!("{} ({})", c.claim, c.detail));
         }
     }

@@ -749,6 +749,22 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
             }
         }
     }
+    let _ = writeln!(md, "## The thesis' qualitative claims\n");
+    let _ = writeln!(
+        md,
+        "Checked on this run's means. *Asserted* claims make `cargo xtask regress` fail when they do not hold.\n\n| claim | asserted | status | numbers |\n|---|---|---|---|"
+    );
+    for c in crate::regress::claims(res) {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:?} | {} |",
+            c.claim,
+            if c.asserted { "yes" } else { "no" },
+            c.status,
+            c.detail
+        );
+    }
+    md.push('\n');
     let _ = writeln!(md, "## Per-cell training\n");
     let _ = writeln!(
         md,
