@@ -5,6 +5,8 @@
 //! module below, add a variant to [`Command`] and one arm to the `match` in `main`.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+mod bench;
+mod check;
 mod data;
 mod evaluate;
 mod infer_graph;
@@ -41,6 +43,12 @@ enum Command {
     InferGraph(infer_graph::InferGraphArgs),
     /// Roll a trained model out on one window and print predicted and true states.
     Predict(predict::PredictArgs),
+    /// Benchmarks (e.g. `smg bench train-step --model nri-rnn --json`).
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// Reproducible checks against published results (e.g. `smg check springs`).
+    #[command(subcommand)]
+    Check(check::CheckCommand),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +60,8 @@ fn main() -> ExitCode {
         Command::Evaluate(args) => evaluate::run(args),
         Command::InferGraph(args) => infer_graph::run(args),
         Command::Predict(args) => predict::run(args),
+        Command::Bench(cmd) => bench::run(cmd),
+        Command::Check(cmd) => check::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

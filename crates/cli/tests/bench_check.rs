@@ -1,0 +1,99 @@
+//! `smg bench train-step` and `smg check springs` end to end, at tiny sizes.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::{Command, Output};
+
+fn smg(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_smg"))
+        .args(args)
+        .output()
+        .expect("run smg")
+}
+
+#[test]
+fn bench_train_step_prints_json_with_median() {
+    let out = smg(&[
+        "bench",
+        "train-step",
+        "--model",
+        "nri-rnn",
+        "--batch",
+        "4",
+        "--nodes",
+        "3",
+        "--enc-frames",
+        "4",
+        "--dec-frames",
+        "7",
+        "--enc-hidden",
+        "8",
+        "--dec-hidden",
+        "8",
+        "--threads",
+        "2",
+        "--steps",
+        "2",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["median_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["gflop_per_step"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["settings"]["shards"], 2);
+    // Bad sizes are an error, not a panic.
+    let out = smg(&["bench", "train-step", "--dec-frames", "1", "--steps", "1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("error"));
+}
+
+#[test]
+fn check_springs_fails_loudly_below_the_threshold() {
+    let out = smg(&[
+        "check",
+        "springs",
+        "--train",
+        "16",
+        "--valid",
+        "4",
+        "--test",
+        "4",
+        "--epochs",
+        "1",
+        "--hidden",
+        "8",
+        "--require",
+        "1.01",
+    ]);
+    assert!(!out.status.success(), "an impossible threshold must fail");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("below the required"), "{err}");
+    let out = smg(&[
+        "check",
+        "springs",
+        "--train",
+        "16",
+        "--valid",
+        "4",
+        "--test",
+        "4",
+        "--epochs",
+        "1",
+        "--hidden",
+        "8",
+        "--require",
+        "0.0",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["edge_accuracy_perm"].as_f64().unwrap() >= 0.5);
+}
