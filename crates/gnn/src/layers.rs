@@ -208,6 +208,26 @@ fn messages<T: Scalar>(
     acc
 }
 
+/// The decoders' output MLP after its first layer `o`, and the residual:
+/// `state + fc3(dropout(ReLU(fc2(dropout(ReLU(o))))))`.
+fn output_head<T: Scalar>(
+    s: &mut Session<T>,
+    p: &ParamStore<T>,
+    o: Var,
+    fc2: &Linear,
+    fc3: &Linear,
+    dropout: Dropout,
+    state: Var,
+) -> Var {
+    let o = s.tape.relu(o);
+    let o = dropout.forward(s, o);
+    let o = fc2.forward(s, p, o);
+    let o = s.tape.relu(o);
+    let o = dropout.forward(s, o);
+    let delta = fc3.forward(s, p, o);
+    s.tape.add(state, delta)
+}
+
 /// NRI's Markovian MLP decoder with per-edge-type message MLPs and residual prediction.
 ///
 /// ```text
@@ -328,13 +348,7 @@ impl MlpDecoder {
             None => s.tape.full(h, g.node_cols(), T::ZERO),
         };
         let o = self.out_fc1.forward_concat(s, p, &[x, agg]);
-        let o = s.tape.relu(o);
-        let o = self.dropout.forward(s, o);
-        let o = self.out_fc2.forward(s, p, o);
-        let o = s.tape.relu(o);
-        let o = self.dropout.forward(s, o);
-        let delta = self.out_fc3.forward(s, p, o);
-        s.tape.add(state, delta)
+        output_head(s, p, o, &self.out_fc2, &self.out_fc3, self.dropout, state)
     }
 }
 
@@ -495,12 +509,7 @@ impl RnnDecoder {
         let idh = s.tape.mul(i, dh);
         let h_new = s.tape.add(n, idh);
         let o = self.out_fc1.forward(s, p, h_new);
-        let o = s.tape.relu(o);
-        let o = self.dropout.forward(s, o);
-        let o = self.out_fc2.forward(s, p, o);
-        let o = s.tape.relu(o);
-        let o = self.dropout.forward(s, o);
-        let delta = self.out_fc3.forward(s, p, o);
-        (s.tape.add(state, delta), h_new)
+        let next = output_head(s, p, o, &self.out_fc2, &self.out_fc3, self.dropout, state);
+        (next, h_new)
     }
 }
