@@ -97,9 +97,17 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
     let planned: usize = first.cells.iter().map(|c| c.evals.len()).sum();
     assert_eq!(first.work.trained, first.cells.len());
     assert_eq!(first.work.evaluated, planned);
-    assert_eq!((first.work.not_run, first.work.failed), (0, 0), "{:?}", first.cells);
+    assert_eq!(
+        (first.work.not_run, first.work.failed),
+        (0, 0),
+        "{:?}",
+        first.cells
+    );
     let again = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
-    assert_eq!((again.work.trained, again.work.loaded), (0, first.cells.len()));
+    assert_eq!(
+        (again.work.trained, again.work.loaded),
+        (0, first.cells.len())
+    );
     assert_eq!((again.work.evaluated, again.work.reused), (0, planned));
     assert_eq!(regress::collect(&first), regress::collect(&again));
 
@@ -118,7 +126,11 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
     std::fs::remove_file(nri_dir.join("trained.json")).unwrap();
     for e in std::fs::read_dir(&nri_dir).unwrap() {
         let e = e.unwrap().path();
-        if e.file_name().unwrap().to_string_lossy().starts_with("eval-") {
+        if e.file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("eval-")
+        {
             std::fs::remove_file(e).unwrap();
         }
     }
@@ -143,7 +155,10 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
         .join(format!("seed0-{}", cell.key));
     std::fs::remove_file(cell_dir.join("eval-testset3.json")).unwrap();
     let resumed = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
-    assert_eq!((resumed.work.evaluated, resumed.work.reused), (1, planned - 1));
+    assert_eq!(
+        (resumed.work.evaluated, resumed.work.reused),
+        (1, planned - 1)
+    );
     assert_eq!(regress::collect(&first), regress::collect(&resumed));
 
     // A changed evaluation protocol re-evaluates everything.
@@ -272,5 +287,8 @@ fn regression_names_the_metric_that_moved() {
     let claims = regress::claims(&res);
     let sanity = &claims[0];
     assert_eq!(sanity.status, ClaimStatus::Pass, "{sanity:?}");
-    assert!(claims.iter().all(|c| c.status != ClaimStatus::Skipped), "{claims:?}");
+    assert!(
+        claims.iter().all(|c| c.status != ClaimStatus::Skipped),
+        "{claims:?}"
+    );
 }
