@@ -508,6 +508,39 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
                     }
                 }
             }
+            Op::Linear { w, x, b } => {
+                let (wm, xm) = (v(w), v(x));
+                if let Some((dw, fresh)) = slot!(w) {
+                    faer::linalg::matmul::matmul(
+                        dw.as_mut(),
+                        accum(fresh),
+                        g.as_ref(),
+                        xm.transpose(),
+                        one,
+                        par,
+                    );
+                }
+                if let Some((dx, fresh)) = slot!(x) {
+                    faer::linalg::matmul::matmul(
+                        dx.as_mut(),
+                        accum(fresh),
+                        wm.transpose(),
+                        g.as_ref(),
+                        one,
+                        par,
+                    );
+                }
+                if b != u32::MAX
+                    && let Some(d) = slot_zeroed!(b)
+                {
+                    let d = d.col_as_slice_mut(0);
+                    for j in 0..g.ncols() {
+                        for (d, &x) in d.iter_mut().zip(g.col_as_slice(j)) {
+                            *d += x;
+                        }
+                    }
+                }
+            }
             Op::StraightThrough { grad_to } => {
                 if let Some((d, f)) = slot!(grad_to) {
                     acc1(d, f, &g, |x| x);

@@ -102,6 +102,12 @@ pub(crate) enum Op<T> {
     StraightThrough {
         grad_to: u32,
     },
+    /// `w·x + b` (b optional: `u32::MAX`).
+    Linear {
+        w: u32,
+        x: u32,
+        b: u32,
+    },
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -266,7 +272,12 @@ impl<T: Scalar> Tape<T> {
     pub fn matmul_flops(&self) -> (u64, u64) {
         let (mut fwd, mut bwd) = (0u64, 0u64);
         for (i, node) in self.nodes.iter().enumerate() {
-            if let Op::MatMul { a, b, ta, .. } = node.op {
+            let (a, b, ta) = match node.op {
+                Op::MatMul { a, b, ta, .. } => (a, b, ta),
+                Op::Linear { w, x, .. } => (w, x, false),
+                _ => continue,
+            };
+            {
                 let out = &self.values[i];
                 let am = &self.values[a as usize];
                 let k = if ta { am.nrows() } else { am.ncols() };
@@ -685,6 +696,63 @@ impl<T: Scalar> Tape<T> {
         }
         let out = self.pool.take(am.nrows(), am.ncols());
         (ia, iv, out)
+    }
+
+    /// A fused linear layer `w·x + b` (`b`: an optional `rows × 1` bias): one node instead of
+    /// a product and a broadcast, so neither pass nor gradient copy of the bias add is needed.
+    ///
+    /// # Panics
+    /// If the shapes do not fit.
+    pub fn linear(&mut self, w: Var, x: Var, b: Option<Var>) -> Var {
+        let (iw, ix) = (self.id(w), self.id(x));
+        let ib = b.map(|v| self.id(v));
+        let (wm, xm) = (self.val(iw), self.val(ix));
+        assert!(
+            wm.ncols() == xm.nrows(),
+            "smg-autodiff linear: weight is {}x{}, input {}x{}",
+            wm.nrows(),
+            wm.ncols(),
+            xm.nrows(),
+            xm.ncols()
+        );
+        let (m, n) = (wm.nrows(), xm.ncols());
+        let mut out = self.pool.take(m, n);
+        let accum = match ib {
+            Some(i) => {
+                let bm = self.val(i);
+                assert!(
+                    bm.nrows() == m && bm.ncols() == 1,
+                    "smg-autodiff linear: bias is {}x{}, expected {m}x1",
+                    bm.nrows(),
+                    bm.ncols()
+                );
+                let bv = bm.col_as_slice(0);
+                for j in 0..n {
+                    out.col_as_slice_mut(j).copy_from_slice(bv);
+                }
+                faer::Accum::Add
+            }
+            None => faer::Accum::Replace,
+        };
+        let (wm, xm) = (self.val(iw), self.val(ix));
+        faer::linalg::matmul::matmul(
+            out.as_mut(),
+            accum,
+            wm.as_ref(),
+            xm.as_ref(),
+            T::ONE,
+            crate::par(),
+        );
+        let rg = self.rg(iw) || self.rg(ix) || ib.is_some_and(|i| self.rg(i));
+        self.push(
+            Op::Linear {
+                w: iw,
+                x: ix,
+                b: ib.unwrap_or(u32::MAX),
+            },
+            out,
+            rg,
+        )
     }
 
     /// `a + v` with the column vector `v` (`rows × 1`) added to every column: a bias.

@@ -61,6 +61,14 @@ fn matmul_all_transpose_combinations() {
             t.matmul_t(v[0], true, v[1], true)
         });
     }
+    for &(m, k, n) in &[(1, 1, 1), (3, 1, 5), (4, 3, 2), (2, 6, 7)] {
+        check("linear", &[(m, k), (k, n), (m, 1)], -1.0, 1.0, |t, v| {
+            t.linear(v[0], v[1], Some(v[2]))
+        });
+        check("linear_no_bias", &[(m, k), (k, n)], -1.0, 1.0, |t, v| {
+            t.linear(v[0], v[1], None)
+        });
+    }
     // The same variable on both sides: xᵀx.
     check("matmul_self", &[(4, 3)], -1.0, 1.0, |t, v| {
         t.matmul_t(v[0], true, v[0], false)

@@ -71,11 +71,11 @@ impl Linear {
         self.out_features * self.in_features + self.bias.map_or(0, |_| self.out_features)
     }
 
-    /// `W·x + b`.
+    /// `W·x + b` (one fused tape node).
     pub fn forward<T: Scalar>(&self, s: &mut Session<T>, p: &ParamStore<T>, x: Var) -> Var {
         let w = s.param(p, self.weight);
-        let y = s.tape.matmul(w, x);
-        self.add_bias(s, p, y)
+        let b = self.bias.map(|b| s.param(p, b));
+        s.tape.linear(w, x, b)
     }
 
     fn add_bias<T: Scalar>(&self, s: &mut Session<T>, p: &ParamStore<T>, y: Var) -> Var {
