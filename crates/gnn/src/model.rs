@@ -283,8 +283,6 @@ impl Nri {
             .collect();
         let step_actions: Vec<Mat<T>> = (0..input.horizon())
             .map(|h| {
-                let a = input.step_actions.at(0, 0).len();
-                debug_assert_eq!(a, f);
                 Mat::from_fn(f, cols, |k, col| {
                     if present(col) {
                         T::from_f64(input.step_actions.at(col / n, h)[k] as f64)
@@ -748,6 +746,10 @@ impl Nri {
                 name,
                 "an encoder-only model does not predict".into(),
             ));
+        }
+        if input.batch() == 0 {
+            self.check_input(input)?;
+            return Ok(StateTensor::zeros(input.prediction_shape()));
         }
         let b = self.prepare::<f32>(input, None)?;
         let mut s = Session::<f32>::new();

@@ -503,3 +503,25 @@ fn springs_pipeline_learns_something_quickly() {
     assert!((0.5..=1.0).contains(&r.edge_accuracy_perm));
     assert!((r.edge_accuracy_perm - r.edge_accuracy.max(1.0 - r.edge_accuracy)).abs() < 1e-12);
 }
+
+#[test]
+fn empty_batches_are_fine() {
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 1,
+        encoder_frames: 3,
+    };
+    let model = Nri::new(
+        NriConfig {
+            encoder_hidden: 4,
+            decoder_hidden: 4,
+            ..NriConfig::default()
+        },
+        dims,
+    )
+    .unwrap();
+    let (inp, _) = input(0, 3, 2, 2, 2, 1, Some(3), 1);
+    let p = model.predict(&inp).unwrap();
+    assert!(p.data.is_empty());
+    assert!(model.infer_graph(&inp).unwrap().probs.is_empty());
+}
