@@ -94,7 +94,11 @@ impl Raw {
             if full {
                 for ((z, d), &bb) in z.iter_mut().zip(dz.iter_mut()).zip(bias) {
                     let v = *z + bb;
-                    let y = if v > 0.0 { v } else { smg_autodiff::exp_f32(v) - 1.0 };
+                    let y = if v > 0.0 {
+                        v
+                    } else {
+                        smg_autodiff::exp_f32(v) - 1.0
+                    };
                     loss += y;
                     *d = if v > 0.0 { 1.0 } else { y + 1.0 };
                     *z = y;
