@@ -29,6 +29,46 @@ pub(crate) fn sum<T: Scalar>(x: &[T]) -> T {
     s
 }
 
+/// Dot product in a fixed order: 16 interleaved partial sums (vectorisable), combined
+/// pairwise, then the tail. The order depends only on the length, never on threads.
+#[inline]
+pub(crate) fn dot<T: Scalar>(a: &[T], b: &[T]) -> T {
+    const L: usize = 16;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [T::ZERO; L];
+    let (ac, bc) = (a.chunks_exact(L), b.chunks_exact(L));
+    let (ar, br) = (ac.remainder(), bc.remainder());
+    for (x, y) in ac.zip(bc) {
+        for l in 0..L {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut width = L;
+    while width > 1 {
+        width /= 2;
+        for l in 0..width {
+            acc[l] += acc[l + width];
+        }
+    }
+    let mut s = acc[0];
+    for (&x, &y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
+}
+
+/// `d[:, 0] += Σ_{j < n} m[:, j]`, columns in increasing order.
+#[inline]
+pub(crate) fn add_row_sums<T: Scalar>(d: &mut Mat<T>, m: &Mat<T>, n: usize) {
+    let d = d.col_as_slice_mut(0);
+    for j in 0..n {
+        for (o, &x) in d.iter_mut().zip(m.col_as_slice(j)) {
+            *o += x;
+        }
+    }
+}
+
 #[inline]
 pub(crate) fn map<T: Scalar>(out: &mut Mat<T>, a: &Mat<T>, f: impl Fn(T) -> T) {
     for j in 0..a.ncols() {

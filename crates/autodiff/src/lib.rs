@@ -53,6 +53,7 @@ mod backward;
 mod gradcheck;
 mod grads;
 mod kernels;
+mod message;
 mod scalar;
 mod tape;
 
@@ -64,6 +65,7 @@ pub use gradcheck::{
     GradcheckError, GradcheckOptions, GradcheckReport, gradcheck, project_to_scalar, random_mat,
 };
 pub use grads::{Gradients, ParamId};
+pub use message::MessageAct;
 pub use scalar::{Scalar, exp_f32, tanh_f32};
 pub use tape::{Tape, TapeMemory, Var};
 

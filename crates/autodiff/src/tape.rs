@@ -102,6 +102,8 @@ pub(crate) enum Op<T> {
     StraightThrough {
         grad_to: u32,
     },
+    /// The fused edge-message layer ([`Tape::edge_messages`]).
+    EdgeMessages(crate::message::EdgeMessagesOp),
     /// `w·x + b` (b optional: `u32::MAX`).
     Linear {
         w: u32,
@@ -275,6 +277,18 @@ impl<T: Scalar> Tape<T> {
             let (a, b, ta) = match node.op {
                 Op::MatMul { a, b, ta, .. } => (a, b, ta),
                 Op::Linear { w, x, .. } => (w, x, false),
+                Op::EdgeMessages(m) => {
+                    let w2 = &self.values[m.w2 as usize];
+                    let f = 2 * (w2.nrows() * w2.ncols() * m.len as usize) as u64;
+                    fwd += f;
+                    if node.requires_grad {
+                        let first = [m.ps, m.pr, m.b1]
+                            .iter()
+                            .any(|&j| j != u32::MAX && self.nodes[j as usize].requires_grad);
+                        bwd += f * (self.nodes[m.w2 as usize].requires_grad as u64 + first as u64);
+                    }
+                    continue;
+                }
                 _ => continue,
             };
             {
@@ -315,11 +329,11 @@ impl<T: Scalar> Tape<T> {
         &self.values[i as usize]
     }
 
-    fn rg(&self, i: u32) -> bool {
+    pub(crate) fn rg(&self, i: u32) -> bool {
         self.nodes[i as usize].requires_grad
     }
 
-    fn push(&mut self, op: Op<T>, value: Mat<T>, requires_grad: bool) -> Var {
+    pub(crate) fn push(&mut self, op: Op<T>, value: Mat<T>, requires_grad: bool) -> Var {
         self.push_value(op, value, requires_grad, true)
     }
 

@@ -6,7 +6,7 @@
 use faer::Mat;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use smg_autodiff::{GradcheckOptions, Tape, Var, gradcheck, random_mat};
+use smg_autodiff::{GradcheckOptions, MessageAct, Tape, Var, gradcheck, random_mat};
 
 const SHAPES: [(usize, usize); 6] = [(1, 1), (1, 5), (4, 1), (3, 7), (6, 2), (5, 5)];
 
@@ -310,4 +310,177 @@ fn composite_chain_reuses_values() {
         let x = t.sum_items(v[0]);
         t.mul(back, x)
     });
+}
+
+/// A deterministic fully connected directed graph over `nodes` nodes in `samples` samples
+/// (sender-major within each sample), as NRI batches it.
+fn full_graph(samples: usize, nodes: usize) -> (Vec<usize>, Vec<usize>) {
+    let (mut src, mut dst) = (Vec::new(), Vec::new());
+    for b in 0..samples {
+        for i in 0..nodes {
+            for j in 0..nodes {
+                if i != j {
+                    src.push(b * nodes + i);
+                    dst.push(b * nodes + j);
+                }
+            }
+        }
+    }
+    (src, dst)
+}
+
+/// The fused message layer written as separate tape operations.
+#[allow(clippy::too_many_arguments)]
+fn messages_unfused(
+    t: &mut Tape<f64>,
+    ps: Var,
+    pr: Var,
+    b1: Option<Var>,
+    w2: Var,
+    b2: Option<Var>,
+    wt: Var,
+    src: &[usize],
+    dst: &[usize],
+    n_out: usize,
+    act: MessageAct,
+) -> Var {
+    let a = |t: &mut Tape<f64>, x| match act {
+        MessageAct::Relu => t.relu(x),
+        MessageAct::Tanh => t.tanh(x),
+    };
+    let mut h = t.gather_add_cols(ps, src, pr, dst);
+    if let Some(b) = b1 {
+        h = t.add_col(h, b);
+    }
+    let h = a(t, h);
+    let m = t.linear(w2, h, b2);
+    let m = a(t, m);
+    let m = t.mul_row(m, wt);
+    t.scatter_add_cols(m, dst, n_out)
+}
+
+#[test]
+fn edge_messages_gradients() {
+    // 3 samples × 9 nodes = 216 edges: more than one block of the fused kernel.
+    let (src, dst) = full_graph(3, 9);
+    let e = src.len();
+    for act in [MessageAct::Tanh, MessageAct::Relu] {
+        check(
+            "edge_messages",
+            &[(3, 27), (3, 27), (3, 1), (2, 3), (2, 1), (1, e)],
+            -1.0,
+            1.0,
+            |t, v| {
+                t.edge_messages(
+                    v[0],
+                    v[1],
+                    Some(v[2]),
+                    v[3],
+                    Some(v[4]),
+                    v[5],
+                    &src,
+                    &dst,
+                    27,
+                    act,
+                )
+            },
+        );
+    }
+    // No biases, the same node products as senders and receivers, and outputs to extra
+    // columns nobody sends to.
+    let (src, dst) = full_graph(1, 4);
+    check(
+        "edge_messages_shared",
+        &[(2, 4), (3, 2), (1, 12)],
+        -1.0,
+        1.0,
+        |t, v| {
+            t.edge_messages(
+                v[0],
+                v[0],
+                None,
+                v[1],
+                None,
+                v[2],
+                &src,
+                &dst,
+                6,
+                MessageAct::Tanh,
+            )
+        },
+    );
+}
+
+#[test]
+fn edge_messages_match_the_unfused_composition() {
+    let (src, dst) = full_graph(4, 12); // 528 edges: two full blocks and a partial one
+    let e = src.len();
+    let mut r = rng(41);
+    let (h1, h2, n) = (16, 8, 48);
+    let ps = random_mat(h1, n, -1.0, 1.0, &mut r);
+    let pr = random_mat(h1, n, -1.0, 1.0, &mut r);
+    let b1 = random_mat(h1, 1, -1.0, 1.0, &mut r);
+    let w2 = random_mat(h2, h1, -0.5, 0.5, &mut r);
+    let b2 = random_mat(h2, 1, -1.0, 1.0, &mut r);
+    let wt = random_mat(1, e, 0.0, 1.0, &mut r);
+    let seed = random_mat(h2, n, -1.0, 1.0, &mut r);
+    for act in [MessageAct::Tanh, MessageAct::Relu] {
+        for recording in [true, false] {
+            let mut outs = Vec::new();
+            for fused in [true, false] {
+                let mut t = Tape::<f64>::new();
+                t.set_recording(recording);
+                let v: Vec<Var> = [&ps, &pr, &b1, &w2, &b2, &wt]
+                    .iter()
+                    .map(|m| t.var((*m).clone()))
+                    .collect();
+                let y = if fused {
+                    t.edge_messages(
+                        v[0],
+                        v[1],
+                        Some(v[2]),
+                        v[3],
+                        Some(v[4]),
+                        v[5],
+                        &src,
+                        &dst,
+                        n,
+                        act,
+                    )
+                } else {
+                    messages_unfused(
+                        &mut t,
+                        v[0],
+                        v[1],
+                        Some(v[2]),
+                        v[3],
+                        Some(v[4]),
+                        v[5],
+                        &src,
+                        &dst,
+                        n,
+                        act,
+                    )
+                };
+                let out = t.value(y).clone();
+                let mut grads = Vec::new();
+                if recording {
+                    let s = t.constant_from(&seed);
+                    let l = t.mul(y, s);
+                    let l = t.sum(l);
+                    t.backward(l, &mut smg_autodiff::Gradients::new());
+                    for &x in &v {
+                        grads.push(t.grad(x).expect("input reaches the loss").clone());
+                    }
+                }
+                outs.push((out, grads));
+            }
+            let (a, b) = (&outs[0], &outs[1]);
+            assert!((&a.0 - &b.0).norm_max() < 1e-12, "{act:?} values differ");
+            for (k, (ga, gb)) in a.1.iter().zip(&b.1).enumerate() {
+                let d = (ga - gb).norm_max();
+                assert!(d < 1e-12, "{act:?}: gradient of input {k} differs by {d}");
+            }
+        }
+    }
 }

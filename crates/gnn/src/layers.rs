@@ -7,7 +7,7 @@
 #![allow(clippy::too_many_arguments)]
 
 use rand::Rng;
-use smg_autodiff::{Scalar, Var};
+use smg_autodiff::{MessageAct, Scalar, Var};
 use smg_nn::{Dropout, Init, Linear, MlpBlock, NnError, ParamStore, Session};
 
 use crate::graph::EdgeIndex;
@@ -179,7 +179,12 @@ fn linears<T: Scalar>(
         .collect()
 }
 
-/// Σ over message types of `act(fc2_k(dropout(act(fc1_k(concat(x_s, x_r)))))) · z_k`.
+/// Σ over message types of `act(fc2_k(dropout(act(fc1_k(concat(x_s, x_r)))))) · z_k`, summed
+/// over the incoming edges of every node (`H × B·N`).
+///
+/// Without active dropout this is one fused [`smg_autodiff::Tape::edge_messages`] per type,
+/// which never materialises the edge-level intermediates; with dropout between the two
+/// layers it is written out op by op.
 fn messages<T: Scalar>(
     s: &mut Session<T>,
     p: &ParamStore<T>,
@@ -192,17 +197,37 @@ fn messages<T: Scalar>(
     dropout: Dropout,
     tanh: bool,
 ) -> Option<Var> {
+    let fused = dropout.p == 0.0 || !s.training();
     let mut acc: Option<Var> = None;
     for k in types {
-        let m = edge_first_layer(s, p, &fc1[k], x, g, None);
-        let m = if tanh { s.tape.tanh(m) } else { s.tape.relu(m) };
-        let m = dropout.forward(s, m);
-        let m = fc2[k].forward(s, p, m);
-        let m = if tanh { s.tape.tanh(m) } else { s.tape.relu(m) };
-        let m = s.tape.mul_row(m, z[k]);
+        let agg = if fused {
+            let d = s.tape.shape(x).0;
+            let ws = fc1[k].weight_cols(s, p, 0, d);
+            let wr = fc1[k].weight_cols(s, p, d, d);
+            let ps = s.tape.matmul(ws, x);
+            let pr = s.tape.matmul(wr, x);
+            let b1 = fc1[k].bias.map(|b| s.param(p, b));
+            let w2 = s.param(p, fc2[k].weight);
+            let b2 = fc2[k].bias.map(|b| s.param(p, b));
+            let act = if tanh {
+                MessageAct::Tanh
+            } else {
+                MessageAct::Relu
+            };
+            s.tape
+                .edge_messages(ps, pr, b1, w2, b2, z[k], &g.src, &g.dst, g.node_cols(), act)
+        } else {
+            let m = edge_first_layer(s, p, &fc1[k], x, g, None);
+            let m = if tanh { s.tape.tanh(m) } else { s.tape.relu(m) };
+            let m = dropout.forward(s, m);
+            let m = fc2[k].forward(s, p, m);
+            let m = if tanh { s.tape.tanh(m) } else { s.tape.relu(m) };
+            let m = s.tape.mul_row(m, z[k]);
+            s.tape.scatter_add_cols(m, &g.dst, g.node_cols())
+        };
         acc = Some(match acc {
-            None => m,
-            Some(a) => s.tape.add(a, m),
+            None => agg,
+            Some(a) => s.tape.add(a, agg),
         });
     }
     acc
@@ -344,7 +369,7 @@ impl MlpDecoder {
         );
         let h = self.out_fc1.out_features;
         let agg = match msgs {
-            Some(m) => s.tape.scatter_add_cols(m, &g.dst, g.node_cols()),
+            Some(m) => m,
             None => s.tape.full(h, g.node_cols(), T::ZERO),
         };
         let o = self.out_fc1.forward_concat(s, p, &[x, agg]);
@@ -484,8 +509,7 @@ impl RnnDecoder {
             true,
         );
         let agg = match msgs {
-            Some(m) => {
-                let a = s.tape.scatter_add_cols(m, &g.dst, g.node_cols());
+            Some(a) => {
                 let d = T::ONE / (T::from_usize(norm_types.max(1)) * T::from_usize(agg_div.max(1)));
                 s.tape.scale(a, d)
             }

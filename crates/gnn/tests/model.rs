@@ -157,9 +157,13 @@ fn gradient_check_through_both_decoders() {
         (DecoderKind::Rnn, Supervision::Supervised, 3, false, true),
         (DecoderKind::Mlp, Supervision::EncoderOnly, 3, false, false),
     ];
-    for (dec, sup, k, skip, factor) in cases {
+    // Dropout 0.2 takes the op-by-op message path, dropout 0 the fused edge-message kernel.
+    for ((dec, sup, k, skip, factor), dropout) in
+        cases.into_iter().flat_map(|c| [(c, 0.2), (c, 0.0)])
+    {
         let mut cfg = tiny(dec, sup, k, skip);
         cfg.factor = factor;
+        cfg.dropout = dropout;
         let dims = NriDims {
             state_dims: 2,
             action_dims: 1,
@@ -188,7 +192,9 @@ fn gradient_check_through_both_decoders() {
         )
         .unwrap_or_else(|e| {
             let name = store64.name(smg_autodiff::ParamId(e.input as u32));
-            panic!("{dec:?} {sup:?} K={k} skip_first={skip} factor={factor}: {e} ({name})")
+            panic!(
+                "{dec:?} {sup:?} K={k} skip_first={skip} factor={factor} dropout={dropout}: {e} ({name})"
+            )
         });
     }
 }
