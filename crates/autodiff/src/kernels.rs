@@ -58,17 +58,6 @@ pub(crate) fn dot<T: Scalar>(a: &[T], b: &[T]) -> T {
     s
 }
 
-/// `d[:, 0] += Σ_{j < n} m[:, j]`, columns in increasing order.
-#[inline]
-pub(crate) fn add_row_sums<T: Scalar>(d: &mut Mat<T>, m: &Mat<T>, n: usize) {
-    let d = d.col_as_slice_mut(0);
-    for j in 0..n {
-        for (o, &x) in d.iter_mut().zip(m.col_as_slice(j)) {
-            *o += x;
-        }
-    }
-}
-
 #[inline]
 pub(crate) fn map<T: Scalar>(out: &mut Mat<T>, a: &Mat<T>, f: impl Fn(T) -> T) {
     for j in 0..a.ncols() {

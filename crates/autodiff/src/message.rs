@@ -343,12 +343,15 @@ pub(crate) fn backward<T: Scalar>(
             if let Some(d) = &mut dwt {
                 d[(0, ed)] = kernels::dot(gm, y);
             }
-            for ((o, &gmv), &yv) in gz.col_as_slice_mut(j).iter_mut().zip(gm).zip(y) {
+            let gzc = gz.col_as_slice_mut(j);
+            for ((o, &gmv), &yv) in gzc.iter_mut().zip(gm).zip(y) {
                 *o = gmv * w * act.deriv_from_output(yv);
             }
-        }
-        if let Some(d) = &mut db2 {
-            kernels::add_row_sums(d, &gz, n);
+            if let Some(d) = &mut db2 {
+                for (o, &x) in d.col_as_slice_mut(0).iter_mut().zip(gz.col_as_slice(j)) {
+                    *o += x;
+                }
+            }
         }
         if dw2.is_some() || need_h1 {
             first_layer(&mut h1, psm, prm, b1m, bsrc, bdst, act);
@@ -372,17 +375,19 @@ pub(crate) fn backward<T: Scalar>(
                 T::ONE,
                 par,
             );
+            // One pass per edge: the first activation's derivative, the first bias, and the
+            // scatter onto senders and receivers.
             for j in 0..n {
-                let hc = h1.col_as_slice(j);
-                for (o, &y) in gh.col_as_slice_mut(j).iter_mut().zip(hc) {
+                let gc = gh.col_as_slice_mut(j);
+                for (o, &y) in gc.iter_mut().zip(h1.col_as_slice(j)) {
                     *o *= act.deriv_from_output(y);
                 }
-            }
-            if let Some(d) = &mut db1 {
-                kernels::add_row_sums(d, &gh, n);
-            }
-            for j in 0..n {
                 let gc = gh.col_as_slice(j);
+                if let Some(d) = &mut db1 {
+                    for (o, &x) in d.col_as_slice_mut(0).iter_mut().zip(gc) {
+                        *o += x;
+                    }
+                }
                 if let Some(d) = &mut dps {
                     for (o, &x) in d.col_as_slice_mut(bsrc[j]).iter_mut().zip(gc) {
                         *o += x;
