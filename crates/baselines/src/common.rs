@@ -50,6 +50,11 @@ pub struct Windows {
     pub stride: usize,
     /// First start frame.
     pub first_start: usize,
+    /// At most this many windows per sample (`None`: all), chosen as
+    /// [`WindowSpec::max_per_sample`] chooses them — so baselines and NRI models see the same
+    /// training windows.
+    #[serde(default)]
+    pub max_per_sample: Option<usize>,
 }
 
 impl Default for Windows {
@@ -58,6 +63,7 @@ impl Default for Windows {
             horizon: 10,
             stride: 1,
             first_start: 0,
+            max_per_sample: None,
         }
     }
 }
@@ -70,7 +76,7 @@ impl Windows {
             horizon: self.horizon,
             first_start: self.first_start,
             stride: self.stride,
-            max_per_sample: None,
+            max_per_sample: self.max_per_sample,
             encoder: None,
         }
     }

@@ -78,6 +78,7 @@ impl Default for LstmConfig {
                     horizon: 10,
                     stride: 10,
                     first_start: 0,
+                    max_per_sample: None,
                 },
                 ..TrainSettings::default()
             },

@@ -18,6 +18,7 @@ fn cfg(c: usize, a: usize) -> LinearConfig {
             horizon: 10,
             stride: 7,
             first_start: 0,
+            max_per_sample: None,
         },
         ..LinearConfig::default()
     }

@@ -22,6 +22,7 @@ fn settings(epochs: usize, horizon: usize, stride: usize, lr: f64) -> TrainSetti
             horizon,
             stride,
             first_start: 0,
+            max_per_sample: None,
         },
         loss: Loss::Mse,
         ..TrainSettings::default()
@@ -148,6 +149,7 @@ fn save_load_round_trip_for_every_model() {
             horizon: 4,
             stride: 4,
             first_start: 0,
+            max_per_sample: None,
         },
         ..LinearConfig::default()
     };
@@ -214,6 +216,7 @@ fn linear_refinement_trains_through_the_roll_out_and_is_kept_only_if_better() {
         horizon: 5,
         stride: 3,
         first_start: 0,
+        max_per_sample: None,
     };
     // A deliberately over-regularised closed form (λ = 0.1) that refinement can improve on
     // the windows it trains on (validation = training set here, so the objectives agree).
@@ -293,4 +296,29 @@ fn any_baseline_fits_saves_and_loads_by_kind() {
     // Defaults are the thesis' settings.
     let d: BaselineConfig = serde_json::from_str(r#"{"kind": "lstm"}"#).unwrap();
     assert_eq!(d, BaselineConfig::Lstm(LstmConfig::default()));
+}
+
+#[test]
+fn the_per_sample_window_limit_reaches_the_window_spec() {
+    let data = common::soft_hand(3, 40);
+    let all = Windows {
+        horizon: 5,
+        stride: 2,
+        first_start: 0,
+        max_per_sample: None,
+    };
+    let limited = Windows {
+        max_per_sample: Some(2),
+        ..all
+    };
+    let n_all = all.spec(5).windows(&data).unwrap().len();
+    let n_lim = limited.spec(5).windows(&data).unwrap().len();
+    assert!(n_all > 6, "{n_all} windows");
+    assert_eq!(n_lim, 6, "2 windows × 3 samples");
+    // The limit is part of the (serialised) configuration, so it is part of cell keys.
+    let json = serde_json::to_string(&limited).unwrap();
+    assert!(json.contains("\"max_per_sample\":2"), "{json}");
+    let back: Windows =
+        serde_json::from_str(r#"{"horizon":5,"stride":2,"first_start":0}"#).unwrap();
+    assert_eq!(back, all);
 }

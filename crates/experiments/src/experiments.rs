@@ -109,10 +109,13 @@ impl Experiment {
                 .edge_type_sweep
                 .iter()
                 .flat_map(|&k| {
-                    [
-                        row(ModelKind::NriRnn, true, k, ps, &t0),
-                        row(ModelKind::NriRnn, false, k, ps, &t0),
-                    ]
+                    [true, false].map(|sup| {
+                        let mut r = row(ModelKind::NriRnn, sup, k, ps, &t0);
+                        r.spec = r
+                            .spec
+                            .with_overrides(p.edge_type_encoder_hidden, p.edge_type_patience);
+                        r
+                    })
                 })
                 .collect(),
         }

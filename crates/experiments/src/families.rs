@@ -117,12 +117,13 @@ fn train_settings(
         epochs: s.epochs,
         batch_size: s.batch_size,
         lr: s.lr,
-        patience: s.patience,
+        patience: req.spec.patience.or(s.patience),
         seed: req.seed,
         windows: smg_baselines::Windows {
             horizon: req.spec.prediction_steps,
             stride: req.windows.stride,
             first_start: 0,
+            max_per_sample: req.windows.max_per_sample,
         },
         ..base
     }
@@ -146,6 +147,7 @@ fn linear_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LinearConfi
             horizon: req.spec.prediction_steps,
             stride: req.windows.stride,
             first_start: 0,
+            max_per_sample: req.windows.max_per_sample,
         },
         ..LinearConfig::default()
     };
@@ -180,7 +182,7 @@ fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig
     let base = NriTrainConfig {
         model: smg_gnn::NriConfig {
             edge_types: req.spec.edge_types,
-            encoder_hidden: s.hidden,
+            encoder_hidden: req.spec.encoder_hidden.unwrap_or(s.hidden),
             decoder_hidden: s.hidden,
             decoder: if req.spec.kind == ModelKind::NriMlp {
                 DecoderKind::Mlp
@@ -206,7 +208,7 @@ fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig
             epochs: s.epochs,
             batch_size: s.batch_size,
             seed: req.seed,
-            patience: s.patience,
+            patience: req.spec.patience.or(s.patience),
             optimizer: smg_nn::OptimizerConfig::Adam {
                 lr: s.lr,
                 weight_decay: 0.0,

@@ -84,6 +84,14 @@ pub struct Protocol {
     pub prediction_step_sweep: Vec<usize>,
     /// Edge types of the edge-type experiment (thesis Table 6.3: 2 and 3).
     pub edge_type_sweep: Vec<usize>,
+    /// NRI encoder hidden width in the edge-type experiment (thesis §6.3.2: "we increase the
+    /// size of the hidden layers of the encoder from 256 to 400"; `None`: the family's).
+    #[serde(default)]
+    pub edge_type_encoder_hidden: Option<usize>,
+    /// Early-stopping patience in the edge-type experiment (the thesis reduces it "to avoid
+    /// overfitting" without stating the value; `None`: the family's).
+    #[serde(default)]
+    pub edge_type_patience: Option<usize>,
 }
 
 /// Training settings of one model family. `extra` is handed to the family's own serde config
@@ -200,6 +208,9 @@ impl Profile {
         pos("protocol.eval_horizon", p.eval_horizon)?;
         pos("protocol.eval_batch", p.eval_batch)?;
         pos("protocol.prediction_steps", p.prediction_steps)?;
+        if let Some(h) = p.edge_type_encoder_hidden {
+            pos("protocol.edge_type_encoder_hidden", h)?;
+        }
         if p.encoder_frames > p.context {
             return Err(ExpError::config(
                 "protocol.encoder_frames",
@@ -333,5 +344,40 @@ lr = 1e-3
             .unwrap_err()
             .to_string();
         assert!(e.contains("protocol"), "{e}");
+    }
+
+    #[test]
+    fn edge_type_overrides_reach_only_the_edge_type_rows() {
+        use crate::experiments::Experiment;
+        let text = tiny_toml().replace(
+            "edge_type_sweep = [2, 3]",
+            "edge_type_sweep = [2, 3]\nedge_type_encoder_hidden = 400\nedge_type_patience = 7",
+        );
+        let p = Profile::from_toml(&text, Path::new("unit.toml")).unwrap();
+        let rows = Experiment::EdgeTypes.rows(&p.protocol);
+        assert_eq!(rows.len(), 4);
+        for r in &rows {
+            assert_eq!(r.spec.encoder_hidden, Some(400), "{}", r.spec.label());
+            assert_eq!(r.spec.patience, Some(7));
+            assert!(r.spec.slug().ends_with("-enc400-pat7"), "{}", r.spec.slug());
+        }
+        for e in [Experiment::Connectivity, Experiment::Baseline] {
+            for r in e.rows(&p.protocol) {
+                assert_eq!((r.spec.encoder_hidden, r.spec.patience), (None, None));
+            }
+        }
+        // Without the settings the edge-type rows are the connectivity experiment's cells.
+        let plain = Profile::from_toml(&tiny_toml(), Path::new("unit.toml")).unwrap();
+        let conn = Experiment::Connectivity.rows(&plain.protocol);
+        let et = Experiment::EdgeTypes.rows(&plain.protocol);
+        assert!(conn.iter().all(|c| et.iter().any(|e| e.spec == c.spec)));
+        let bad = text.replace(
+            "edge_type_encoder_hidden = 400",
+            "edge_type_encoder_hidden = 0",
+        );
+        let e = Profile::from_toml(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("edge_type_encoder_hidden"), "{e}");
     }
 }

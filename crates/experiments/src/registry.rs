@@ -98,6 +98,14 @@ pub struct ModelSpec {
     pub edge_types: usize,
     /// Steps the model is trained to predict (0 for the untrained reference).
     pub prediction_steps: usize,
+    /// NRI only: encoder hidden width instead of the family's `hidden` (the thesis widens
+    /// the encoder to 400 in the edge-type experiment, §6.3.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder_hidden: Option<usize>,
+    /// Early-stopping patience instead of the family's (the thesis reduces it in the
+    /// edge-type experiment).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patience: Option<usize>,
 }
 
 impl ModelSpec {
@@ -119,7 +127,26 @@ impl ModelSpec {
             } else {
                 0
             },
+            encoder_hidden: None,
+            patience: None,
         }
+    }
+
+    /// The spec with an encoder width and an early-stopping patience overriding the
+    /// family's settings (`None` keeps them; the encoder width applies to NRI only, the
+    /// patience to trained models only).
+    pub fn with_overrides(
+        mut self,
+        encoder_hidden: Option<usize>,
+        patience: Option<usize>,
+    ) -> Self {
+        if self.kind.is_nri() {
+            self.encoder_hidden = encoder_hidden;
+        }
+        if self.kind.is_trained() {
+            self.patience = patience;
+        }
+        self
     }
 
     /// Report label, e.g. `NRI-rnn, unsupervised, d=2, ps=10`.
@@ -136,6 +163,12 @@ impl ModelSpec {
         if self.kind.is_trained() {
             s.push_str(&format!(", ps={}", self.prediction_steps));
         }
+        if let Some(h) = self.encoder_hidden {
+            s.push_str(&format!(", encoder {h}"));
+        }
+        if let Some(p) = self.patience {
+            s.push_str(&format!(", patience {p}"));
+        }
         s
     }
 
@@ -148,6 +181,12 @@ impl ModelSpec {
         }
         if self.kind.is_trained() {
             s.push_str(&format!("-ps{}", self.prediction_steps));
+        }
+        if let Some(h) = self.encoder_hidden {
+            s.push_str(&format!("-enc{h}"));
+        }
+        if let Some(p) = self.patience {
+            s.push_str(&format!("-pat{p}"));
         }
         s
     }
