@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
-use smg_gnn::springs::{SpringsCheck, springs_check};
+use smg_gnn::springs::{SpringsCheck, springs_check_with};
 
 /// Checks.
 #[derive(Debug, Subcommand)]
@@ -63,7 +63,18 @@ pub fn run(cmd: CheckCommand) -> Result<()> {
                 ..SpringsCheck::default()
             };
             eprintln!("springs check: {}", serde_json::to_string(&c)?);
-            let r = springs_check(&c).context("springs check")?;
+            let r = springs_check_with(&c, &|e| {
+                eprintln!(
+                    "epoch {:>3}/{}  train {:.4e}  valid {:.4e}  valid edge accuracy {:.2} %  ({:.0} s)",
+                    e.epoch,
+                    e.epochs,
+                    e.train_loss,
+                    e.valid_loss,
+                    100.0 * e.valid_accuracy,
+                    e.seconds
+                )
+            })
+            .context("springs check")?;
             if a.json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {

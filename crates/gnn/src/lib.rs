@@ -46,7 +46,7 @@ pub use error::GnnError;
 pub use graph::{EdgeIndex, edge_endpoints, num_edges};
 pub use layers::{MlpDecoder, MlpEncoder, RnnDecoder};
 pub use model::{Decoder, EdgeProbs, Nri, NriDims};
-pub use train::{NriTrainConfig, fit};
+pub use train::{EpochObserver, NriTrainConfig, fit, fit_with};
 
 /// Turns undirected 0/1 ground-truth edges into the thesis' three edge types for `K = 3`:
 /// `0` no edge, `1` edge toward the tip, `2` edge toward the base. An edge (receiver `i`,

@@ -9,7 +9,7 @@ use crate::config::{DecoderKind, NriConfig, Supervision};
 use crate::error::GnnError;
 use crate::graph::{edge_endpoints, num_edges};
 use crate::model::Nri;
-use crate::train::{NriTrainConfig, fit};
+use crate::train::{NriTrainConfig, fit_with};
 
 /// Settings of the springs check. Defaults: 5 balls, 49 frames, a reduced training set,
 /// NRI's architecture (hidden 256, K = 2, τ 0.5, σ² 5e−5) with `skip_first`, which pins the
@@ -68,6 +68,9 @@ pub struct SpringsReport {
     pub edge_accuracy_perm: f64,
     /// Whether `edge_accuracy_perm ≥ required_accuracy`.
     pub passed: bool,
+    /// Edge accuracy (best-of-two labelling) on the validation split after every epoch —
+    /// the learning curve that shows how many epochs the check needs.
+    pub valid_accuracy: Vec<f64>,
     /// Training history.
     pub training: TrainReport,
     /// Wall time, seconds.
@@ -138,9 +141,34 @@ pub fn springs_accuracy(model: &Nri, test: &Dataset) -> Result<(f64, f64), GnnEr
     Ok((acc, acc.max(1.0 - acc)))
 }
 
+/// What [`springs_check_with`] reports after each epoch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpringsEpoch {
+    /// Epoch just finished (1-based).
+    pub epoch: usize,
+    /// Epochs in all.
+    pub epochs: usize,
+    /// Training loss of the epoch.
+    pub train_loss: f64,
+    /// Validation loss.
+    pub valid_loss: f64,
+    /// Edge accuracy on the validation split (best-of-two labelling).
+    pub valid_accuracy: f64,
+    /// Seconds since the check started.
+    pub seconds: f64,
+}
+
 /// Generates the springs data (normalised with the training set's statistics), trains, and
 /// measures the edge accuracy on the test split.
 pub fn springs_check(c: &SpringsCheck) -> Result<SpringsReport, GnnError> {
+    springs_check_with(c, &|_| {})
+}
+
+/// [`springs_check`], calling `progress` after every epoch (the CLI prints it).
+pub fn springs_check_with(
+    c: &SpringsCheck,
+    progress: &(dyn Fn(&SpringsEpoch) + Sync),
+) -> Result<SpringsReport, GnnError> {
     let t0 = std::time::Instant::now();
     let cfg = SpringsConfig {
         balls: c.balls,
@@ -157,13 +185,31 @@ pub fn springs_check(c: &SpringsCheck) -> Result<SpringsReport, GnnError> {
     };
     let train = train.to_normalised()?;
     let (valid, test) = (normalise(valid)?, normalise(test)?);
-    let (model, training) = fit(&train, &valid, &springs_train_config(c))?;
+    let curve = std::sync::Mutex::new(Vec::new());
+    let observe = |m: &Nri, end: &smg_nn::EpochEnd<'_>| {
+        // A failed measurement is recorded as NaN rather than aborting the training.
+        let acc = springs_accuracy(m, &valid).map_or(f64::NAN, |a| a.1);
+        if let Ok(mut v) = curve.lock() {
+            v.push(acc);
+        }
+        progress(&SpringsEpoch {
+            epoch: end.epoch + 1,
+            epochs: end.epochs,
+            train_loss: end.train_loss,
+            valid_loss: end.valid_loss,
+            valid_accuracy: acc,
+            seconds: t0.elapsed().as_secs_f64(),
+        });
+    };
+    let (model, training) = fit_with(&train, &valid, &springs_train_config(c), &observe)?;
+    let valid_accuracy = curve.into_inner().unwrap_or_default();
     let (edge_accuracy, edge_accuracy_perm) = springs_accuracy(&model, &test)?;
     Ok(SpringsReport {
         settings: c.clone(),
         edge_accuracy,
         edge_accuracy_perm,
         passed: edge_accuracy_perm >= c.required_accuracy,
+        valid_accuracy,
         training,
         seconds: t0.elapsed().as_secs_f64(),
     })

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 use smg_autodiff::Var;
 use smg_data::{Dataset, ForecastWindow, WindowSpec};
-use smg_nn::{Mode, NnError, ParamStore, Session, Task, TrainConfig, TrainReport};
+use smg_nn::{EpochEnd, Mode, NnError, ParamStore, Session, Task, TrainConfig, TrainReport};
 
 use crate::config::{NriConfig, Supervision};
 use crate::error::GnnError;
@@ -87,7 +87,12 @@ struct NriTask<'a> {
     train_windows: Vec<ForecastWindow>,
     valid_windows: Vec<ForecastWindow>,
     batch_size: usize,
+    on_epoch: Option<&'a EpochObserver<'a>>,
 }
+
+/// A per-epoch observer for [`fit_with`]: called with the model holding the epoch's
+/// parameters and the epoch's summary.
+pub type EpochObserver<'a> = dyn Fn(&Nri, &EpochEnd<'_>) + Sync + 'a;
 
 fn task_err(e: impl std::fmt::Display) -> NnError {
     NnError::Task(e.to_string())
@@ -142,6 +147,14 @@ impl Task for NriTask<'_> {
         }
         Ok(total / self.valid_windows.len().max(1) as f64)
     }
+
+    fn on_epoch_end(&self, end: &EpochEnd<'_>) {
+        if let Some(f) = self.on_epoch {
+            let mut m = self.model.clone();
+            m.store = end.params.clone();
+            f(&m, end);
+        }
+    }
 }
 
 /// Builds an NRI model for the data's dimensions and trains it on `train`, selecting the
@@ -152,6 +165,30 @@ pub fn fit(
     train: &Dataset,
     valid: &Dataset,
     cfg: &NriTrainConfig,
+) -> Result<(Nri, TrainReport), GnnError> {
+    fit_impl(train, valid, cfg, None)
+}
+
+/// [`fit`], calling `on_epoch` after every epoch with a model holding that epoch's parameters
+/// — to log progress or validation metrics such as edge accuracy. The observer only reads:
+/// the trained model is the same as [`fit`]'s.
+///
+/// # Errors
+/// As [`fit`].
+pub fn fit_with(
+    train: &Dataset,
+    valid: &Dataset,
+    cfg: &NriTrainConfig,
+    on_epoch: &EpochObserver<'_>,
+) -> Result<(Nri, TrainReport), GnnError> {
+    fit_impl(train, valid, cfg, Some(on_epoch))
+}
+
+fn fit_impl(
+    train: &Dataset,
+    valid: &Dataset,
+    cfg: &NriTrainConfig,
+    on_epoch: Option<&EpochObserver<'_>>,
 ) -> Result<(Nri, TrainReport), GnnError> {
     let d = train.dims();
     let v = valid.dims();
@@ -191,6 +228,7 @@ pub fn fit(
             train_windows,
             valid_windows,
             batch_size: cfg.train.batch_size,
+            on_epoch,
         };
         smg_nn::train_sharded(&task, &mut store, &cfg.train, arch, cfg.model.batch_shards)?
     };

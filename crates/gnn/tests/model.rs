@@ -499,8 +499,17 @@ fn springs_pipeline_learns_something_quickly() {
         batch_size: 16,
         ..Default::default()
     };
-    let r = smg_gnn::springs::springs_check(&c).unwrap();
+    let seen = std::sync::Mutex::new(Vec::new());
+    let r = smg_gnn::springs::springs_check_with(&c, &|e| seen.lock().unwrap().push(*e)).unwrap();
     assert_eq!(r.training.epochs_done, 2);
+    let seen = seen.into_inner().unwrap();
+    assert_eq!(seen.iter().map(|e| e.epoch).collect::<Vec<_>>(), [1, 2]);
+    assert_eq!(r.valid_accuracy.len(), 2);
+    for (e, &a) in seen.iter().zip(&r.valid_accuracy) {
+        assert_eq!(e.valid_accuracy, a);
+        assert!((0.5..=1.0).contains(&a), "{a}");
+    }
+    assert_eq!(seen[1].train_loss, r.training.train_losses[1]);
     assert!(
         r.training.train_losses[1] < r.training.train_losses[0],
         "{:?}",

@@ -67,5 +67,6 @@ pub use rnn::{GruCell, Lstm, LstmState};
 pub use session::{Mode, Session};
 pub use store::{Kind, ParamStore};
 pub use train::{
-    OptimizerConfig, Task, TrainConfig, TrainReport, epoch_order, mix_seed, train, train_sharded,
+    EpochEnd, OptimizerConfig, Task, TrainConfig, TrainReport, epoch_order, mix_seed, train,
+    train_sharded,
 };

@@ -31,6 +31,36 @@ pub trait Task {
     /// The validation loss of the current parameters (lower is better). Call
     /// `s.begin(Mode::Eval, 0)` before each chunk evaluated on the session.
     fn valid_loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>) -> Result<f64, NnError>;
+
+    /// Called after every epoch — after validation and model selection, before the
+    /// checkpoint is written — with the epoch's summary and the current parameters. The
+    /// default does nothing; override it to log, draw progress or compute extra validation
+    /// metrics. It cannot change the training (it sees the parameters read-only), so
+    /// training stays deterministic whatever it does.
+    fn on_epoch_end(&self, end: &EpochEnd<'_>) {
+        let _ = end;
+    }
+}
+
+/// What [`Task::on_epoch_end`] is told after each epoch.
+#[derive(Clone, Copy, Debug)]
+pub struct EpochEnd<'a> {
+    /// The epoch just finished (0-based, counting resumed epochs).
+    pub epoch: usize,
+    /// Maximum epochs of the training.
+    pub epochs: usize,
+    /// Mean training loss of the epoch.
+    pub train_loss: f64,
+    /// Validation loss after the epoch.
+    pub valid_loss: f64,
+    /// Whether this epoch's parameters are the best so far (they become the selected model).
+    pub improved: bool,
+    /// The epoch of the best parameters so far.
+    pub best_epoch: Option<usize>,
+    /// Whether early stopping ends the training after this epoch.
+    pub stopping: bool,
+    /// The parameters after this epoch.
+    pub params: &'a ParamStore<f32>,
 }
 
 /// Which optimiser to build.
@@ -457,7 +487,8 @@ fn run<M: Task, S: Stepper<M>>(
         let valid = task.valid_loss(&mut session, store)?;
         state.train_losses.push(train_loss);
         state.valid_losses.push(valid);
-        if valid < state.best_valid {
+        let improved = valid < state.best_valid;
+        if improved {
             state.best_valid = valid;
             state.best_epoch = Some(epoch);
             state.bad_epochs = 0;
@@ -470,6 +501,16 @@ fn run<M: Task, S: Stepper<M>>(
         }
         state.epochs_done += 1;
         run_epochs += 1;
+        task.on_epoch_end(&EpochEnd {
+            epoch,
+            epochs: cfg.epochs,
+            train_loss,
+            valid_loss: valid,
+            improved,
+            best_epoch: state.best_epoch,
+            stopping: state.stopped,
+            params: store,
+        });
         bar.set_message(format!(
             "{}  train {train_loss:.4e}  valid {valid:.4e}",
             epoch + 1

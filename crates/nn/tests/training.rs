@@ -97,6 +97,8 @@ struct Regression {
     /// Make the loss NaN from this many calls on (for the NaN test).
     poison_after: Option<usize>,
     calls: std::cell::Cell<usize>,
+    /// `(epoch, train loss, valid loss, improved, stopping)` of every `on_epoch_end`.
+    ends: std::cell::RefCell<Vec<(usize, f64, f64, bool, bool)>>,
 }
 
 fn data(n: usize, seed: u64) -> (Mat<f32>, Mat<f32>) {
@@ -124,6 +126,7 @@ impl Regression {
             head,
             poison_after: None,
             calls: std::cell::Cell::new(0),
+            ends: std::cell::RefCell::new(Vec::new()),
         }
     }
 
@@ -169,6 +172,17 @@ impl Task for Regression {
         let l = self.loss(s, p, x, y);
         Ok(s.tape.scalar(l) as f64)
     }
+
+    fn on_epoch_end(&self, end: &smg_nn::EpochEnd<'_>) {
+        assert!(end.params.num_params() > 0);
+        self.ends.borrow_mut().push((
+            end.epoch,
+            end.train_loss,
+            end.valid_loss,
+            end.improved,
+            end.stopping,
+        ));
+    }
 }
 
 fn config(epochs: usize, ckpt: Option<PathBuf>) -> TrainConfig {
@@ -213,6 +227,19 @@ fn training_reduces_loss_and_selects_best_model() {
     let mut s = Session::new();
     let v = task.valid_loss(&mut s, &store).unwrap();
     assert_eq!(v, rep.best_valid);
+    // The per-epoch hook saw every epoch, with the report's losses.
+    let ends = task.ends.borrow();
+    assert_eq!(ends.len(), 12);
+    for (k, &(e, tl, vl, improved, stopping)) in ends.iter().enumerate() {
+        assert_eq!(e, k);
+        assert_eq!((tl, vl), (rep.train_losses[k], rep.valid_losses[k]));
+        let best_before = rep.valid_losses[..k]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(improved, vl < best_before);
+        assert!(!stopping);
+    }
 }
 
 #[test]
@@ -233,6 +260,10 @@ fn early_stopping_with_patience() {
         b + 1 + 2,
         "stops `patience` epochs after the best one"
     );
+    let ends = task.ends.borrow();
+    assert_eq!(ends.len(), rep.epochs_done);
+    assert!(ends.last().unwrap().4, "the last epoch announces the stop");
+    assert!(ends[..ends.len() - 1].iter().all(|e| !e.4));
 }
 
 #[test]
