@@ -80,6 +80,7 @@ pub(crate) struct EdgeMessagesOp {
 }
 
 /// `h1[:, j] = act(ps[:, src[j]] + pr[:, dst[j]] + b1)` for the `n` edges of a block.
+#[inline(always)]
 fn first_layer<T: Scalar>(
     h1: &mut Mat<T>,
     ps: &Mat<T>,
@@ -87,7 +88,7 @@ fn first_layer<T: Scalar>(
     b1: Option<&Mat<T>>,
     src: &[usize],
     dst: &[usize],
-    act: MessageAct,
+    f: impl Fn(T) -> T + Copy,
 ) {
     for (j, (&s, &d)) in src.iter().zip(dst).enumerate() {
         let out = h1.col_as_slice_mut(j);
@@ -96,12 +97,12 @@ fn first_layer<T: Scalar>(
             Some(bias) => {
                 let c = bias.col_as_slice(0);
                 for (((o, &x), &y), &z) in out.iter_mut().zip(a).zip(b).zip(c) {
-                    *o = act.apply(x + y + z);
+                    *o = f(x + y + z);
                 }
             }
             None => {
                 for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-                    *o = act.apply(x + y);
+                    *o = f(x + y);
                 }
             }
         }
@@ -115,6 +116,64 @@ fn check_shape<T: Scalar>(what: &str, m: &Mat<T>, r: usize, c: usize) {
         m.nrows(),
         m.ncols()
     );
+}
+
+/// The operands of one forward pass of [`Tape::edge_messages`].
+struct Forward<'a, T> {
+    ps: &'a Mat<T>,
+    pr: &'a Mat<T>,
+    b1: Option<&'a Mat<T>>,
+    w2: &'a Mat<T>,
+    b2: Option<&'a Mat<T>>,
+    weight: &'a Mat<T>,
+    src: &'a [usize],
+    dst: &'a [usize],
+    /// Whether `aux` holds all `E` columns (recorded for backward) or one block (scratch).
+    store: bool,
+    par: faer::Par,
+}
+
+impl<T: Scalar> Forward<'_, T> {
+    /// Block by block: first layer into `h1`, second layer into `aux`, activation, weight and
+    /// receiver sum into `out`. Monomorphised per activation `f` so the loops vectorise.
+    #[inline(always)]
+    fn run(&self, h1: &mut Mat<T>, aux: &mut Mat<T>, out: &mut Mat<T>, f: impl Fn(T) -> T + Copy) {
+        let e = self.src.len();
+        let bs = h1.ncols();
+        for c0 in (0..e).step_by(bs) {
+            let n = bs.min(e - c0);
+            let (bsrc, bdst) = (&self.src[c0..c0 + n], &self.dst[c0..c0 + n]);
+            first_layer(h1, self.ps, self.pr, self.b1, bsrc, bdst, f);
+            let a0 = if self.store { c0 } else { 0 };
+            faer::linalg::matmul::matmul(
+                aux.as_mut().subcols_mut(a0, n),
+                Accum::Replace,
+                self.w2.as_ref(),
+                h1.as_ref().subcols(0, n),
+                T::ONE,
+                self.par,
+            );
+            for (j, &d) in bdst.iter().enumerate() {
+                let w = self.weight[(0, c0 + j)];
+                let col = aux.col_as_slice_mut(a0 + j);
+                let o = out.col_as_slice_mut(d);
+                match self.b2 {
+                    Some(b) => {
+                        for ((y, o), &bv) in col.iter_mut().zip(o).zip(b.col_as_slice(0)) {
+                            *y = f(*y + bv);
+                            *o += *y * w;
+                        }
+                    }
+                    None => {
+                        for (y, o) in col.iter_mut().zip(o) {
+                            *y = f(*y);
+                            *o += *y * w;
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 impl<T: Scalar> Tape<T> {
@@ -201,38 +260,21 @@ impl<T: Scalar> Tape<T> {
             let (psm, prm, w2m, wtm) = (self.val(ips), self.val(ipr), self.val(iw2), self.val(iwt));
             let b1m = ib1.map(|i| self.val(i));
             let b2m = ib2.map(|i| self.val(i));
-            for c0 in (0..e).step_by(bs) {
-                let n = bs.min(e - c0);
-                let (bsrc, bdst) = (&src[c0..c0 + n], &dst[c0..c0 + n]);
-                first_layer(&mut h1, psm, prm, b1m, bsrc, bdst, act);
-                let a0 = if store { c0 } else { 0 };
-                faer::linalg::matmul::matmul(
-                    aux.as_mut().subcols_mut(a0, n),
-                    Accum::Replace,
-                    w2m.as_ref(),
-                    h1.as_ref().subcols(0, n),
-                    T::ONE,
-                    par,
-                );
-                for j in 0..n {
-                    let w = wtm[(0, c0 + j)];
-                    let col = aux.col_as_slice_mut(a0 + j);
-                    let o = out.col_as_slice_mut(bdst[j]);
-                    match b2m {
-                        Some(b) => {
-                            for ((y, o), &bv) in col.iter_mut().zip(o).zip(b.col_as_slice(0)) {
-                                *y = act.apply(*y + bv);
-                                *o += *y * w;
-                            }
-                        }
-                        None => {
-                            for (y, o) in col.iter_mut().zip(o) {
-                                *y = act.apply(*y);
-                                *o += *y * w;
-                            }
-                        }
-                    }
-                }
+            let bufs = Forward {
+                ps: psm,
+                pr: prm,
+                b1: b1m,
+                w2: w2m,
+                b2: b2m,
+                weight: wtm,
+                src,
+                dst,
+                store,
+                par,
+            };
+            match act {
+                MessageAct::Relu => bufs.run(&mut h1, &mut aux, &mut out, |x| act.apply(x)),
+                MessageAct::Tanh => bufs.run(&mut h1, &mut aux, &mut out, |x: T| x.tanh()),
             }
         }
         self.pool.give(h1);
@@ -303,6 +345,42 @@ pub(crate) fn backward<T: Scalar>(
     pool: &mut Pool<T>,
     par: faer::Par,
 ) {
+    let relu = MessageAct::Relu;
+    match op.act {
+        MessageAct::Relu => backward_impl(
+            op,
+            (g, values, nodes, slots, indices, pool, par),
+            |x| relu.apply(x),
+            |y| relu.deriv_from_output(y),
+        ),
+        MessageAct::Tanh => backward_impl(
+            op,
+            (g, values, nodes, slots, indices, pool, par),
+            |x: T| x.tanh(),
+            |y: T| T::ONE - y * y,
+        ),
+    }
+}
+
+type BackwardArgs<'a, T> = (
+    &'a Mat<T>,
+    &'a [Mat<T>],
+    &'a [Node<T>],
+    &'a mut [Option<Mat<T>>],
+    &'a [usize],
+    &'a mut Pool<T>,
+    faer::Par,
+);
+
+/// [`backward`] monomorphised per activation `f` and its derivative through the output `d`.
+#[inline(always)]
+fn backward_impl<T: Scalar>(
+    op: EdgeMessagesOp,
+    args: BackwardArgs<'_, T>,
+    f: impl Fn(T) -> T + Copy,
+    deriv: impl Fn(T) -> T + Copy,
+) {
+    let (g, values, nodes, slots, indices, pool, par) = args;
     let rg = |j: u32| j != u32::MAX && nodes[j as usize].requires_grad;
     let (e, s0) = (op.len as usize, op.start as usize);
     let (src, dst) = (&indices[s0..s0 + e], &indices[s0 + e..s0 + 2 * e]);
@@ -315,7 +393,6 @@ pub(crate) fn backward<T: Scalar>(
     let b1m = (op.b1 != u32::MAX).then(|| &values[op.b1 as usize]);
     let h2 = &values[op.aux as usize];
     let (h1n, h2n) = (psm.nrows(), w2m.nrows());
-    let act = op.act;
 
     let zeroed =
         |pool: &mut Pool<T>, r: usize, c: usize, on: bool| on.then(|| pool.take_zeroed(r, c));
@@ -335,9 +412,9 @@ pub(crate) fn backward<T: Scalar>(
         let n = bs.min(e - c0);
         let (bsrc, bdst) = (&src[c0..c0 + n], &dst[c0..c0 + n]);
         // Gradient at the second layer's pre-activation, and at the edge weights.
-        for (j, &d) in bdst.iter().enumerate() {
+        for (j, &r) in bdst.iter().enumerate() {
             let ed = c0 + j;
-            let gm = g.col_as_slice(d);
+            let gm = g.col_as_slice(r);
             let y = h2.col_as_slice(ed);
             let w = wtm[(0, ed)];
             if let Some(d) = &mut dwt {
@@ -345,7 +422,7 @@ pub(crate) fn backward<T: Scalar>(
             }
             let gzc = gz.col_as_slice_mut(j);
             for ((o, &gmv), &yv) in gzc.iter_mut().zip(gm).zip(y) {
-                *o = gmv * w * act.deriv_from_output(yv);
+                *o = gmv * w * deriv(yv);
             }
             if let Some(d) = &mut db2 {
                 for (o, &x) in d.col_as_slice_mut(0).iter_mut().zip(gz.col_as_slice(j)) {
@@ -354,7 +431,7 @@ pub(crate) fn backward<T: Scalar>(
             }
         }
         if dw2.is_some() || need_h1 {
-            first_layer(&mut h1, psm, prm, b1m, bsrc, bdst, act);
+            first_layer(&mut h1, psm, prm, b1m, bsrc, bdst, f);
         }
         if let Some(d) = &mut dw2 {
             faer::linalg::matmul::matmul(
@@ -380,7 +457,7 @@ pub(crate) fn backward<T: Scalar>(
             for j in 0..n {
                 let gc = gh.col_as_slice_mut(j);
                 for (o, &y) in gc.iter_mut().zip(h1.col_as_slice(j)) {
-                    *o *= act.deriv_from_output(y);
+                    *o *= deriv(y);
                 }
                 let gc = gh.col_as_slice(j);
                 if let Some(d) = &mut db1 {
