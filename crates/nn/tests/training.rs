@@ -87,6 +87,9 @@ fn sgd_step_lr_and_clipping() {
 }
 
 /// A small regression task: y = tanh(x₁ − x₂) + 0.3·x₃ through an MLP block and an MLP.
+/// `(epoch, train loss, valid loss, improved, stopping)`.
+type EpochLog = (usize, f64, f64, bool, bool);
+
 struct Regression {
     x: Mat<f32>,
     y: Mat<f32>,
@@ -97,8 +100,8 @@ struct Regression {
     /// Make the loss NaN from this many calls on (for the NaN test).
     poison_after: Option<usize>,
     calls: std::cell::Cell<usize>,
-    /// `(epoch, train loss, valid loss, improved, stopping)` of every `on_epoch_end`.
-    ends: std::cell::RefCell<Vec<(usize, f64, f64, bool, bool)>>,
+    /// Every `on_epoch_end`.
+    ends: std::cell::RefCell<Vec<EpochLog>>,
 }
 
 fn data(n: usize, seed: u64) -> (Mat<f32>, Mat<f32>) {
