@@ -314,14 +314,17 @@ pub fn claims(res: &RunResults) -> Vec<Claim> {
                 .map(|(a, b)| (a < b, format!("{a:.3e} vs {b:.3e}"))),
         );
     }
-    let (s3, u3) = (
-        get(&spec(ModelKind::NriRnn, true, 3, ps), t0, ps, mse),
-        get(&spec(ModelKind::NriRnn, true, 2, ps), t0, ps, mse),
-    );
+    // Both from the edge-type experiment's rows (with its encoder width and patience).
+    let pr = &res.profile.protocol;
+    let et = |k| {
+        spec(ModelKind::NriRnn, true, k, ps)
+            .with_overrides(pr.edge_type_encoder_hidden, pr.edge_type_patience)
+    };
+    let (d3, d2) = (get(&et(3), t0, ps, mse), get(&et(2), t0, ps, mse));
     push(
         format!("supervised NRI-rnn: d = 3 beats d = 2 on MSE_{ps} (Table 6.3)"),
         false,
-        s3.zip(u3)
+        d3.zip(d2)
             .map(|(a, b)| (a < b, format!("{a:.3e} vs {b:.3e}"))),
     );
     out
