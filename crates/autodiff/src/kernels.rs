@@ -37,13 +37,27 @@ pub(crate) fn dot<T: Scalar>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [T::ZERO; L];
-    let (ac, bc) = (a.chunks_exact(L), b.chunks_exact(L));
-    let (ar, br) = (ac.remainder(), bc.remainder());
-    for (x, y) in ac.zip(bc) {
+    // Fixed-size chunks (`&[T; L]`) let the compiler keep the partial sums in full-width
+    // vector registers (with `chunks_exact` slices it used 2-wide pieces).
+    let ((ac, ar), (bc, br)) = (a.as_chunks::<L>(), b.as_chunks::<L>());
+    for (x, y) in ac.iter().zip(bc) {
         for l in 0..L {
             acc[l] += x[l] * y[l];
         }
     }
+    combine_pairwise(&mut acc);
+    let mut s = acc[0];
+    for (&x, &y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
+}
+
+/// `acc[0] = ((a₀+a₈) + (a₄+a₁₂)) + …`: the partial sums combined pairwise. Kept out of line
+/// on purpose: inlined, it steers the compiler into vectorising the accumulation loop above in
+/// 2-wide pieces instead of full-width registers (measured: 3× slower `dot`).
+#[inline(never)]
+fn combine_pairwise<T: Scalar, const L: usize>(acc: &mut [T; L]) {
     let mut width = L;
     while width > 1 {
         width /= 2;
@@ -51,11 +65,6 @@ pub(crate) fn dot<T: Scalar>(a: &[T], b: &[T]) -> T {
             acc[l] += acc[l + width];
         }
     }
-    let mut s = acc[0];
-    for (&x, &y) in ar.iter().zip(br) {
-        s += x * y;
-    }
-    s
 }
 
 #[inline]

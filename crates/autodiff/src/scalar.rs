@@ -120,13 +120,18 @@ pub fn exp_f32(x: f32) -> f32 {
     // SSE4.1's `roundps` (a `floor` call would go to libm).
     const SHIFT: f32 = 12_582_912.0;
     let x = x.clamp(-87.3, 88.3);
-    let k = (x * LOG2E + SHIFT) - SHIFT;
+    let t = x * LOG2E + SHIFT;
+    let k = t - SHIFT;
     let r = x - k * LN2_HI - k * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let bits = ((k as i32 + 127) as u32) << 23;
+    // The integer k sits in the low mantissa bits of `t` (|k| ≤ 127 ≪ 2²²): reading it from
+    // the bits instead of `k as i32` (a saturating conversion, which compiles to scalar
+    // compare-and-move code) keeps the whole function in vector registers.
+    let ki = (t.to_bits() as i32).wrapping_sub(SHIFT.to_bits() as i32);
+    let bits = (ki.wrapping_add(127) as u32) << 23;
     p * f32::from_bits(bits)
 }
 

@@ -11,57 +11,79 @@ pub enum CheckCommand {
     Springs(SpringsArgs),
 }
 
-/// Options of `smg check springs`.
+/// Options of `smg check springs`. Every option left out takes the check's default
+/// (`SpringsCheck::default()`, printed at the start of the run).
 #[derive(Debug, Args)]
 pub struct SpringsArgs {
-    /// Balls.
-    #[arg(long, default_value_t = 5)]
-    pub balls: usize,
-    /// Training trajectories (the paper used 50,000).
-    #[arg(long, default_value_t = 6000)]
-    pub train: usize,
-    /// Validation trajectories.
-    #[arg(long, default_value_t = 500)]
-    pub valid: usize,
-    /// Test trajectories.
-    #[arg(long, default_value_t = 1000)]
-    pub test: usize,
-    /// Epochs.
-    #[arg(long, default_value_t = 20)]
-    pub epochs: usize,
-    /// Hidden size of encoder and decoder.
-    #[arg(long, default_value_t = 256)]
-    pub hidden: usize,
-    /// Parallel batch shards.
-    #[arg(long, default_value_t = 2)]
-    pub shards: usize,
-    /// Seed of data and training.
-    #[arg(long, default_value_t = 42)]
-    pub seed: u64,
-    /// Required permutation-invariant edge accuracy.
-    #[arg(long, default_value_t = 0.99)]
-    pub require: f64,
+    /// Balls [default: 5].
+    #[arg(long)]
+    pub balls: Option<usize>,
+    /// Training trajectories (the paper used 50,000) [default: the check's reduced size].
+    #[arg(long)]
+    pub train: Option<usize>,
+    /// Validation trajectories [default: 500].
+    #[arg(long)]
+    pub valid: Option<usize>,
+    /// Test trajectories [default: 1000].
+    #[arg(long)]
+    pub test: Option<usize>,
+    /// Epochs [default: the check's budget].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Hidden size of encoder and decoder [default: 256].
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    /// Parallel batch shards [default: 2].
+    #[arg(long)]
+    pub shards: Option<usize>,
+    /// Adam learning rate [default: 5e-4].
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Epochs between halvings of the learning rate; 0 = never [default: the check's].
+    #[arg(long)]
+    pub lr_decay_every: Option<usize>,
+    /// Seed of data and training [default: 42].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Required permutation-invariant edge accuracy [default: 0.99].
+    #[arg(long)]
+    pub require: Option<f64>,
+    /// Checkpoint file written after every epoch; rerunning with the same options resumes
+    /// an interrupted check from it.
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
     /// Print the full report as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+impl SpringsArgs {
+    /// The check's settings: the defaults, overridden by the options given.
+    pub fn settings(&self) -> SpringsCheck {
+        let d = SpringsCheck::default();
+        SpringsCheck {
+            balls: self.balls.unwrap_or(d.balls),
+            train: self.train.unwrap_or(d.train),
+            valid: self.valid.unwrap_or(d.valid),
+            test: self.test.unwrap_or(d.test),
+            epochs: self.epochs.unwrap_or(d.epochs),
+            hidden: self.hidden.unwrap_or(d.hidden),
+            shards: self.shards.unwrap_or(d.shards),
+            lr: self.lr.unwrap_or(d.lr),
+            lr_decay_every: self.lr_decay_every.unwrap_or(d.lr_decay_every),
+            seed: self.seed.unwrap_or(d.seed),
+            required_accuracy: self.require.unwrap_or(d.required_accuracy),
+            checkpoint: self.checkpoint.clone().or(d.checkpoint),
+            batch_size: d.batch_size,
+        }
+    }
 }
 
 /// Runs a check command; fails (exit code 1) if the check does not pass.
 pub fn run(cmd: CheckCommand) -> Result<()> {
     match cmd {
         CheckCommand::Springs(a) => {
-            let c = SpringsCheck {
-                balls: a.balls,
-                train: a.train,
-                valid: a.valid,
-                test: a.test,
-                epochs: a.epochs,
-                hidden: a.hidden,
-                shards: a.shards,
-                seed: a.seed,
-                required_accuracy: a.require,
-                ..SpringsCheck::default()
-            };
+            let c = a.settings();
             eprintln!("springs check: {}", serde_json::to_string(&c)?);
             let r = springs_check_with(&c, &|e| {
                 eprintln!(
@@ -87,7 +109,7 @@ pub fn run(cmd: CheckCommand) -> Result<()> {
                 bail!(
                     "edge accuracy {:.4} is below the required {:.4}",
                     r.edge_accuracy_perm,
-                    a.require
+                    c.required_accuracy
                 );
             }
             Ok(())

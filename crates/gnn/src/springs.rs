@@ -34,10 +34,18 @@ pub struct SpringsCheck {
     pub batch_size: usize,
     /// Parallel batch shards.
     pub shards: usize,
+    /// Adam learning rate (the reference's 5e−4).
+    pub lr: f64,
+    /// Epochs between halvings of the learning rate (the reference: 200, i.e. never within
+    /// a short budget; 0 = never).
+    pub lr_decay_every: usize,
     /// Seed of data and training.
     pub seed: u64,
     /// Required permutation-invariant edge accuracy.
     pub required_accuracy: f64,
+    /// Checkpoint file written after every epoch; an interrupted check resumes from it
+    /// (the data are regenerated bit for bit from the seed). `None`: no checkpoint.
+    pub checkpoint: Option<std::path::PathBuf>,
 }
 
 impl Default for SpringsCheck {
@@ -51,8 +59,11 @@ impl Default for SpringsCheck {
             hidden: 256,
             batch_size: 32,
             shards: 2,
+            lr: 5e-4,
+            lr_decay_every: 200,
             seed: 42,
             required_accuracy: 0.99,
+            checkpoint: None,
         }
     }
 }
@@ -68,8 +79,9 @@ pub struct SpringsReport {
     pub edge_accuracy_perm: f64,
     /// Whether `edge_accuracy_perm ≥ required_accuracy`.
     pub passed: bool,
-    /// Edge accuracy (best-of-two labelling) on the validation split after every epoch —
-    /// the learning curve that shows how many epochs the check needs.
+    /// Edge accuracy (best-of-two labelling) on the validation split after every epoch run
+    /// by this call (a resumed check starts at the checkpoint's epoch) — the learning curve
+    /// that shows how many epochs the check needs.
     pub valid_accuracy: Vec<f64>,
     /// Training history.
     pub training: TrainReport,
@@ -104,10 +116,11 @@ pub fn springs_train_config(c: &SpringsCheck) -> NriTrainConfig {
             seed: c.seed,
             patience: None,
             optimizer: OptimizerConfig::Adam {
-                lr: 5e-4,
+                lr: c.lr,
                 weight_decay: 0.0,
             },
-            step_lr: StepLr::new(200, 0.5).ok(),
+            step_lr: StepLr::new(c.lr_decay_every, 0.5).ok(),
+            checkpoint: c.checkpoint.clone(),
             ..TrainConfig::default()
         },
     }
