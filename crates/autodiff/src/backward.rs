@@ -105,18 +105,11 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
                     if !ta {
                         // dA = G · op(B)ᵀ
                         let bt = if tb { bm.as_ref() } else { bm.transpose() };
-                        faer::linalg::matmul::matmul(
-                            da.as_mut(),
-                            accum(fresh),
-                            g.as_ref(),
-                            bt,
-                            one,
-                            par,
-                        );
+                        crate::kernels::matmul(da.as_mut(), accum(fresh), g.as_ref(), bt, one, par);
                     } else {
                         // A is stored k×m: dA = op(B) · Gᵀ
                         let bo = if tb { bm.transpose() } else { bm.as_ref() };
-                        faer::linalg::matmul::matmul(
+                        crate::kernels::matmul(
                             da.as_mut(),
                             accum(fresh),
                             bo,
@@ -130,18 +123,11 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
                     if !tb {
                         // dB = op(A)ᵀ · G
                         let at = if ta { am.as_ref() } else { am.transpose() };
-                        faer::linalg::matmul::matmul(
-                            db.as_mut(),
-                            accum(fresh),
-                            at,
-                            g.as_ref(),
-                            one,
-                            par,
-                        );
+                        crate::kernels::matmul(db.as_mut(), accum(fresh), at, g.as_ref(), one, par);
                     } else {
                         // B is stored n×k: dB = Gᵀ · op(A)
                         let ao = if ta { am.transpose() } else { am.as_ref() };
-                        faer::linalg::matmul::matmul(
+                        crate::kernels::matmul(
                             db.as_mut(),
                             accum(fresh),
                             g.transpose(),
@@ -511,7 +497,7 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
             Op::Linear { w, x, b } => {
                 let (wm, xm) = (v(w), v(x));
                 if let Some((dw, fresh)) = slot!(w) {
-                    faer::linalg::matmul::matmul(
+                    crate::kernels::matmul(
                         dw.as_mut(),
                         accum(fresh),
                         g.as_ref(),
@@ -521,7 +507,7 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
                     );
                 }
                 if let Some((dx, fresh)) = slot!(x) {
-                    faer::linalg::matmul::matmul(
+                    crate::kernels::matmul(
                         dx.as_mut(),
                         accum(fresh),
                         wm.transpose(),

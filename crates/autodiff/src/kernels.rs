@@ -1,7 +1,8 @@
 //! Column-wise elementwise kernels. faer pads columns, so every kernel walks column slices
 //! (contiguous, auto-vectorised) and never treats a whole matrix as one slice.
 
-use faer::Mat;
+use faer::reborrow::ReborrowMut;
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::scalar::Scalar;
 
@@ -225,6 +226,206 @@ pub(crate) fn acc1<T: Scalar>(dst: &mut Mat<T>, fresh: bool, a: &Mat<T>, f: impl
         } else {
             for (d, &x) in d.iter_mut().zip(x) {
                 *d += f(x);
+            }
+        }
+    }
+}
+
+/// `dst = α·a·b` ([`Accum::Replace`]) or `dst += α·a·b` ([`Accum::Add`]): every matrix
+/// product of the tape goes through here.
+///
+/// faer's blocked kernels are built for products that are large in all three dimensions; on
+/// the thin shapes of NRI models they are far from the machine's rate (measured per call at
+/// NRI sizes, one core: the encoder's `2 × 256 · 256 × 4224` edge-type logits 59 ms,
+/// 0.1 GFLOP/s; `256 × 7 · 7 × 384` node products of the decoder's input 11 GFLOP/s). Two
+/// shapes therefore take direct loops, each in a fixed summation order (deterministic):
+///
+/// * **few output rows** (`M ≤ 4`): every element is one [`dot`] of a row of `a` (copied to
+///   contiguous memory) with a column of `b`, or — when `b` is a transposed view — the rows of
+///   the result are accumulated from the rows of `b` (`Σ_k a[i, k]·b[k, :]`, in order of k);
+/// * **a short inner dimension** (`K ≤ 8`): every column of the result is accumulated from
+///   the `K` columns of `a` (`Σ_k a[:, k]·b[k, j]`, in order of k).
+///
+/// Everything else is faer's product.
+pub(crate) fn matmul<T: Scalar>(
+    dst: MatMut<'_, T>,
+    accum: Accum,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+    alpha: T,
+    par: Par,
+) {
+    let (m, n, k) = (dst.nrows(), dst.ncols(), a.ncols());
+    debug_assert!(a.nrows() == m && b.nrows() == k && b.ncols() == n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if m <= THIN_ROWS && k > 0 {
+        if let Some(bc) = b.try_as_col_major() {
+            return rows_by_dots(dst, accum, a, bc, alpha);
+        }
+        if b.col_stride() == 1 {
+            // bᵀ has contiguous columns: (a·b)ᵀ = bᵀ·aᵀ by columns.
+            return by_columns(
+                dst.transpose_mut(),
+                accum,
+                b.transpose(),
+                a.transpose(),
+                alpha,
+            );
+        }
+    }
+    if k <= THIN_INNER {
+        return by_columns(dst, accum, a, b, alpha);
+    }
+    faer::linalg::matmul::matmul(dst, accum, a, b, alpha, par);
+}
+
+/// At most this many output rows take [`rows_by_dots`].
+const THIN_ROWS: usize = 4;
+/// At most this long an inner dimension takes [`by_columns`].
+const THIN_INNER: usize = 8;
+
+/// `dst[i, j] (+)= α·dot(a[i, :], b[:, j])` with the rows of `a` copied to contiguous memory.
+fn rows_by_dots<T: Scalar>(
+    mut dst: MatMut<'_, T>,
+    accum: Accum,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T, usize, usize, faer::ContiguousFwd>,
+    alpha: T,
+) {
+    let (m, k) = (a.nrows(), a.ncols());
+    let rows: Vec<T> = (0..m)
+        .flat_map(|i| (0..k).map(move |l| a[(i, l)]))
+        .collect();
+    for j in 0..dst.ncols() {
+        let col = b.col(j).as_slice();
+        for i in 0..m {
+            let v = alpha * dot(&rows[i * k..(i + 1) * k], col);
+            let d = dst.rb_mut().get_mut(i, j);
+            *d = match accum {
+                Accum::Replace => v,
+                Accum::Add => *d + v,
+            };
+        }
+    }
+}
+
+/// `dst[:, j] (+)= α·Σ_k a[:, k]·b[k, j]`, the sum over k in order, into a contiguous
+/// column buffer; the columns of `a` are used in place when contiguous, copied otherwise.
+fn by_columns<T: Scalar>(
+    mut dst: MatMut<'_, T>,
+    accum: Accum,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+    alpha: T,
+) {
+    let (m, k) = (a.nrows(), a.ncols());
+    let copied: Option<Vec<T>> = a.try_as_col_major().is_none().then(|| {
+        (0..k)
+            .flat_map(|l| (0..m).map(move |i| a[(i, l)]))
+            .collect()
+    });
+    let acol = |l: usize| -> &[T] {
+        match &copied {
+            Some(v) => &v[l * m..(l + 1) * m],
+            None => a
+                .try_as_col_major()
+                .map(|c| c.col(l).as_slice())
+                .unwrap_or_default(),
+        }
+    };
+    let mut buf = vec![T::ZERO; m];
+    for j in 0..dst.ncols() {
+        buf.fill(T::ZERO);
+        for l in 0..k {
+            let s = b[(l, j)];
+            for (o, &x) in buf.iter_mut().zip(acol(l)) {
+                *o += x * s;
+            }
+        }
+        match dst.rb_mut().col_mut(j).try_as_col_major_mut() {
+            Some(c) => {
+                let c = c.as_slice_mut();
+                match accum {
+                    Accum::Replace => c.iter_mut().zip(&buf).for_each(|(o, &v)| *o = alpha * v),
+                    Accum::Add => c.iter_mut().zip(&buf).for_each(|(o, &v)| *o += alpha * v),
+                }
+            }
+            None => {
+                for (i, &v) in buf.iter().enumerate() {
+                    let d = dst.rb_mut().get_mut(i, j);
+                    *d = match accum {
+                        Accum::Replace => alpha * v,
+                        Accum::Add => *d + alpha * v,
+                    };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn filled(r: usize, c: usize, seed: usize) -> Mat<f64> {
+        Mat::from_fn(r, c, |i, j| {
+            (((i * 31 + j * 17 + seed * 7) % 23) as f64 - 11.0) / 7.0
+        })
+    }
+
+    /// The thin-shape paths agree with faer's product for every layout the tape passes
+    /// (plain and transposed operands, `Replace` and `Add`, α ≠ 1), including the shapes at
+    /// and just past the thresholds.
+    #[test]
+    fn thin_products_match_faer() {
+        let shapes = [
+            (1, 9, 5),
+            (2, 40, 33),
+            (3, 17, 64),
+            (4, 5, 300),
+            (5, 6, 20),
+            (30, 21, 1),
+            (33, 7, 7),
+            (16, 12, 8),
+            (17, 12, 9),
+            (2, 3, 0),
+        ];
+        for &(m, n, k) in &shapes {
+            for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
+                let a_own = if ta { filled(k, m, 1) } else { filled(m, k, 1) };
+                let b_own = if tb { filled(n, k, 2) } else { filled(k, n, 2) };
+                let a = if ta {
+                    a_own.transpose()
+                } else {
+                    a_own.as_ref()
+                };
+                let b = if tb {
+                    b_own.transpose()
+                } else {
+                    b_own.as_ref()
+                };
+                for accum in [Accum::Replace, Accum::Add] {
+                    let mut want = filled(m, n, 3);
+                    let mut got = want.clone();
+                    faer::linalg::matmul::matmul(want.as_mut(), accum, a, b, 0.75, Par::Seq);
+                    matmul(got.as_mut(), accum, a, b, 0.75, Par::Seq);
+                    // Also into a transposed destination.
+                    let mut got_t = filled(m, n, 3).transpose().to_owned();
+                    matmul(got_t.as_mut().transpose_mut(), accum, a, b, 0.75, Par::Seq);
+                    for i in 0..m {
+                        for j in 0..n {
+                            let w = want[(i, j)];
+                            for g in [got[(i, j)], got_t[(j, i)]] {
+                                assert!(
+                                    (g - w).abs() <= 1e-12 * (1.0 + w.abs()),
+                                    "{m}x{n}x{k} ta={ta} tb={tb} {accum:?} at ({i},{j}): {g} vs {w}"
+                                );
+                            }
+                        }
+                    }
+                }
             }
         }
     }

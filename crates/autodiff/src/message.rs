@@ -145,7 +145,7 @@ impl<T: Scalar> Forward<'_, T> {
             let (bsrc, bdst) = (&self.src[c0..c0 + n], &self.dst[c0..c0 + n]);
             first_layer(h1, self.ps, self.pr, self.b1, bsrc, bdst, f);
             let a0 = if self.store { c0 } else { 0 };
-            faer::linalg::matmul::matmul(
+            crate::kernels::matmul(
                 aux.as_mut().subcols_mut(a0, n),
                 Accum::Replace,
                 self.w2.as_ref(),
@@ -434,7 +434,7 @@ fn backward_impl<T: Scalar>(
             first_layer(&mut h1, psm, prm, b1m, bsrc, bdst, f);
         }
         if let Some(d) = &mut dw2 {
-            faer::linalg::matmul::matmul(
+            crate::kernels::matmul(
                 d.as_mut(),
                 Accum::Add,
                 gz.as_ref().subcols(0, n),
@@ -444,7 +444,7 @@ fn backward_impl<T: Scalar>(
             );
         }
         if need_h1 {
-            faer::linalg::matmul::matmul(
+            crate::kernels::matmul(
                 gh.as_mut().subcols_mut(0, n),
                 Accum::Replace,
                 w2m.transpose(),

@@ -526,7 +526,7 @@ impl<T: Scalar> Tape<T> {
         let (am, bm) = (self.val(ia), self.val(ib));
         let lhs = if ta { am.transpose() } else { am.as_ref() };
         let rhs = if tb { bm.transpose() } else { bm.as_ref() };
-        faer::linalg::matmul::matmul(
+        crate::kernels::matmul(
             out.as_mut(),
             faer::Accum::Replace,
             lhs,
@@ -749,7 +749,7 @@ impl<T: Scalar> Tape<T> {
             None => faer::Accum::Replace,
         };
         let (wm, xm) = (self.val(iw), self.val(ix));
-        faer::linalg::matmul::matmul(
+        crate::kernels::matmul(
             out.as_mut(),
             accum,
             wm.as_ref(),
