@@ -53,6 +53,9 @@ enum Cmd {
         #[arg(long)]
         no_progress: bool,
     },
+    /// Print the code versions that are part of every cell's key (one per crate, plus the
+    /// build) — what a change must touch to make `experiments` retrain.
+    CodeVersions,
     /// Run the `tiny` profile and compare its metrics with fixtures/regression/metrics.json.
     Regress {
         /// Rewrite the fixture with this run's metrics (a deliberate, reviewed act).
@@ -141,10 +144,19 @@ fn revision(root: &Path) -> String {
     }
 }
 
-/// Versions of the crates that produce data and models: the git tree hash of each crate
-/// directory, plus a hash of its uncommitted diff if any.
+/// Versions of the code that produce data and models, one entry per crate: a hash of the
+/// committed blobs of the files that can change a cell's numbers, plus a hash of their
+/// uncommitted changes if any. Only `src/` and `Cargo.toml` count (tests, benches, examples
+/// and docs cannot change a result), and in smg-experiments the modules that only present
+/// results (report, figures, the regression comparison) are left out — so editing the report
+/// does not retrain every cell. `build` covers `Cargo.lock` and the code-generation flags.
 fn code_versions(root: &Path) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
+    let presentation = [
+        "crates/experiments/src/report.rs",
+        "crates/experiments/src/figures.rs",
+        "crates/experiments/src/regress.rs",
+    ];
     for c in [
         "autodiff",
         "nn",
@@ -159,26 +171,57 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
         if !root.join(&dir).exists() {
             continue;
         }
-        let tree =
-            git(root, &["rev-parse", &format!("HEAD:{dir}")]).unwrap_or_else(|| "untracked".into());
-        let diff = git(root, &["diff", "HEAD", "--", &dir]).unwrap_or_default();
-        let untracked = git(
-            root,
-            &["ls-files", "--others", "--exclude-standard", "--", &dir],
-        )
-        .unwrap_or_default();
-        let mut v = tree;
-        if !diff.is_empty() || !untracked.is_empty() {
-            let mut bytes = diff.into_bytes();
-            for f in untracked.lines() {
-                bytes.extend(f.as_bytes());
-                bytes.extend(std::fs::read(root.join(f)).unwrap_or_default());
-            }
-            v.push_str(&format!("+dirty-{:016x}", smg_data_fnv(&bytes)));
-        }
-        out.insert(c.to_string(), v);
+        let paths = [format!("{dir}/src"), format!("{dir}/Cargo.toml")];
+        let paths: Vec<&str> = paths.iter().map(String::as_str).collect();
+        out.insert(c.to_string(), version_of(root, &paths, &presentation));
     }
+    out.insert(
+        "build".into(),
+        version_of(root, &["Cargo.lock", ".cargo/config.toml"], &[]),
+    );
     out
+}
+
+/// Hash of the committed blobs under `paths` (minus `exclude`), with `+dirty-…` for
+/// uncommitted or untracked changes there; `untracked` outside a git checkout.
+fn version_of(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
+    let excluded: Vec<String> = exclude.iter().map(|e| format!(":(exclude){e}")).collect();
+    let spec: Vec<&str> = paths
+        .iter()
+        .copied()
+        .chain(excluded.iter().map(String::as_str))
+        .collect();
+    fn with<'a>(pre: &[&'a str], spec: &[&'a str]) -> Vec<&'a str> {
+        let mut v = pre.to_vec();
+        v.push("--");
+        v.extend(spec);
+        v
+    }
+    // `ls-tree` takes no exclude pathspecs: filter its lines (`mode type hash\tpath`).
+    let Some(listing) = git(root, &with(&["ls-tree", "-r", "HEAD"], paths)) else {
+        return "untracked".into();
+    };
+    let listing: String = listing
+        .lines()
+        .filter(|l| !l.split('\t').nth(1).is_some_and(|f| exclude.contains(&f)))
+        .flat_map(|l| [l, "\n"])
+        .collect();
+    let mut v = format!("{:016x}", smg_data_fnv(listing.as_bytes()));
+    let diff = git(root, &with(&["diff", "HEAD"], &spec)).unwrap_or_default();
+    let untracked = git(
+        root,
+        &with(&["ls-files", "--others", "--exclude-standard"], &spec),
+    )
+    .unwrap_or_default();
+    if !diff.is_empty() || !untracked.is_empty() {
+        let mut bytes = diff.into_bytes();
+        for f in untracked.lines() {
+            bytes.extend(f.as_bytes());
+            bytes.extend(std::fs::read(root.join(f)).unwrap_or_default());
+        }
+        v.push_str(&format!("+dirty-{:016x}", smg_data_fnv(&bytes)));
+    }
+    v
 }
 
 fn smg_data_fnv(bytes: &[u8]) -> u64 {
@@ -229,6 +272,12 @@ fn main() -> ExitCode {
             out,
             fixture,
         } => regress_cmd(&profile, bless, &out, &fixture),
+        Cmd::CodeVersions => {
+            for (k, v) in code_versions(&workspace_root()) {
+                println!("{k:12} {v}");
+            }
+            Ok(())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
