@@ -520,6 +520,48 @@ fn springs_pipeline_learns_something_quickly() {
 }
 
 #[test]
+fn springs_check_resumes_from_its_checkpoint_bit_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = smg_gnn::springs::SpringsCheck {
+        train: 32,
+        valid: 8,
+        test: 16,
+        epochs: 2,
+        hidden: 8,
+        batch_size: 16,
+        lr_decay_every: 1,
+        ..Default::default()
+    };
+    let whole = smg_gnn::springs::springs_check(&base).unwrap();
+    let ck = smg_gnn::springs::SpringsCheck {
+        checkpoint: Some(dir.path().join("springs.ckpt")),
+        ..base.clone()
+    };
+    // "Interrupted" after one epoch, then rerun with the full budget.
+    let first = smg_gnn::springs::springs_check(&smg_gnn::springs::SpringsCheck {
+        epochs: 1,
+        ..ck.clone()
+    })
+    .unwrap();
+    assert_eq!(first.training.epochs_done, 1);
+    let resumed = smg_gnn::springs::springs_check(&ck).unwrap();
+    assert_eq!(resumed.training.resumed_from, Some(1));
+    assert_eq!(resumed.valid_accuracy.len(), 1, "only this call's epochs");
+    assert_eq!(resumed.training.train_losses, whole.training.train_losses);
+    assert_eq!(resumed.training.valid_losses, whole.training.valid_losses);
+    assert_eq!(resumed.edge_accuracy, whole.edge_accuracy);
+    assert_eq!(resumed.valid_accuracy[0], whole.valid_accuracy[1]);
+    // The learning-rate decay is part of the run: without it the second epoch differs.
+    let flat = smg_gnn::springs::springs_check(&smg_gnn::springs::SpringsCheck {
+        lr_decay_every: 0,
+        ..base
+    })
+    .unwrap();
+    assert_eq!(flat.training.train_losses[0], whole.training.train_losses[0]);
+    assert_ne!(flat.training.train_losses[1], whole.training.train_losses[1]);
+}
+
+#[test]
 fn empty_batches_are_fine() {
     let dims = NriDims {
         state_dims: 2,
