@@ -211,6 +211,9 @@ impl Profile {
         if let Some(h) = p.edge_type_encoder_hidden {
             pos("protocol.edge_type_encoder_hidden", h)?;
         }
+        if let Some(n) = p.edge_type_patience {
+            pos("protocol.edge_type_patience", n)?;
+        }
         if p.encoder_frames > p.context {
             return Err(ExpError::config(
                 "protocol.encoder_frames",
@@ -270,6 +273,9 @@ impl Profile {
             pos(&format!("models.{name}.hidden"), f.hidden)?;
             pos(&format!("models.{name}.epochs"), f.epochs)?;
             pos(&format!("models.{name}.batch_size"), f.batch_size)?;
+            if let Some(n) = f.patience {
+                pos(&format!("models.{name}.patience"), n)?;
+            }
             if !(f.lr.is_finite() && f.lr > 0.0) {
                 return Err(ExpError::config(
                     format!("models.{name}.lr"),
@@ -344,6 +350,14 @@ lr = 1e-3
             .unwrap_err()
             .to_string();
         assert!(e.contains("protocol"), "{e}");
+
+        // Patience 0 would stop at the first epoch that does not improve — the same as 1;
+        // it is rejected rather than silently reinterpreted.
+        let bad = tiny_toml().replace("edge_type_sweep", "edge_type_patience = 0\nedge_type_sweep");
+        let e = Profile::from_toml(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("protocol.edge_type_patience"), "{e}");
     }
 
     #[test]

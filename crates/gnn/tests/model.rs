@@ -557,8 +557,14 @@ fn springs_check_resumes_from_its_checkpoint_bit_identically() {
         ..base
     })
     .unwrap();
-    assert_eq!(flat.training.train_losses[0], whole.training.train_losses[0]);
-    assert_ne!(flat.training.train_losses[1], whole.training.train_losses[1]);
+    assert_eq!(
+        flat.training.train_losses[0],
+        whole.training.train_losses[0]
+    );
+    assert_ne!(
+        flat.training.train_losses[1],
+        whole.training.train_losses[1]
+    );
 }
 
 #[test]

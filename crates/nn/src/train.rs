@@ -208,6 +208,13 @@ fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
             expected: "at least one training example",
         });
     }
+    if cfg.patience == Some(0) {
+        return Err(NnError::Config {
+            field: "patience",
+            value: "0".into(),
+            expected: "at least 1 epoch without improvement (or none, to never stop early)",
+        });
+    }
     let lr = cfg.optimizer.lr();
     if !(lr > 0.0 && lr.is_finite()) {
         return Err(NnError::Config {

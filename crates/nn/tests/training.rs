@@ -438,6 +438,15 @@ fn config_errors() {
         weight_decay: 0.0,
     };
     assert!(train(&task, &mut store, &cfg, 0).is_err());
+    let mut cfg = config(1, None);
+    cfg.patience = Some(0);
+    assert!(matches!(
+        train(&task, &mut store, &cfg, 0),
+        Err(NnError::Config {
+            field: "patience",
+            ..
+        })
+    ));
 }
 
 #[test]
