@@ -235,18 +235,14 @@ pub(crate) fn acc1<T: Scalar>(dst: &mut Mat<T>, fresh: bool, a: &Mat<T>, f: impl
 /// product of the tape goes through here.
 ///
 /// faer's blocked kernels are built for products that are large in all three dimensions; on
-/// the thin shapes of NRI models they are far from the machine's rate (measured per call at
-/// NRI sizes, one core: the encoder's `2 × 256 · 256 × 4224` edge-type logits 59 ms,
-/// 0.1 GFLOP/s; `256 × 7 · 7 × 384` node products of the decoder's input 11 GFLOP/s). Two
-/// shapes therefore take direct loops, each in a fixed summation order (deterministic):
-///
-/// * **few output rows** (`M ≤ 4`): every element is one [`dot`] of a row of `a` (copied to
-///   contiguous memory) with a column of `b`, or — when `b` is a transposed view — the rows of
-///   the result are accumulated from the rows of `b` (`Σ_k a[i, k]·b[k, :]`, in order of k);
-/// * **a short inner dimension** (`K ≤ 8`): every column of the result is accumulated from
-///   the `K` columns of `a` (`Σ_k a[:, k]·b[k, j]`, in order of k).
-///
-/// Everything else is faer's product.
+/// products with very few output rows they are far from the machine's rate (measured at NRI
+/// sizes, one core: the encoder's `2 × 256 · 256 × 4224` edge-type logits took 59 ms per call
+/// inside a training step, 0.65 ms alone — 0.1 and 7 GFLOP/s). Products with **few output
+/// rows** (`M ≤ 4`) therefore take direct loops in a fixed summation order (deterministic):
+/// every element is one [`dot`] of a row of `a` (copied to contiguous memory) with a column of
+/// `b`, or — when `b` is a transposed view — the rows of the result are accumulated from the
+/// rows of `b` (`Σ_k a[i, k]·b[k, :]`, in order of k). Everything else is faer's product
+/// (a short inner dimension, e.g. `256 × 7 · 7 × 384`, runs well in faer).
 pub(crate) fn matmul<T: Scalar>(
     dst: MatMut<'_, T>,
     accum: Accum,
@@ -275,16 +271,11 @@ pub(crate) fn matmul<T: Scalar>(
             );
         }
     }
-    if k <= THIN_INNER {
-        return by_columns(dst, accum, a, b, alpha);
-    }
     faer::linalg::matmul::matmul(dst, accum, a, b, alpha, par);
 }
 
-/// At most this many output rows take [`rows_by_dots`].
+/// At most this many output rows take the direct loops.
 const THIN_ROWS: usize = 4;
-/// At most this long an inner dimension takes [`by_columns`].
-const THIN_INNER: usize = 8;
 
 /// `dst[i, j] (+)= α·dot(a[i, :], b[:, j])` with the rows of `a` copied to contiguous memory.
 fn rows_by_dots<T: Scalar>(
