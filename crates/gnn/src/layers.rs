@@ -185,19 +185,50 @@ fn linears<T: Scalar>(
 /// Without active dropout this is one fused [`smg_autodiff::Tape::edge_messages`] per type,
 /// which never materialises the edge-level intermediates; with dropout between the two
 /// layers it is written out op by op.
+///
+/// `x = None` stands for all-zero node features (the RNN decoder's initial hidden state).
+/// Every edge then carries the same message `m = act(fc2(act(b1)))`, so without active
+/// dropout it is computed once and spread as `m · Σ_{incoming} z_k` — the same function at a
+/// fraction of the cost; with dropout (a different mask per edge) the zeros are materialised.
 fn messages<T: Scalar>(
     s: &mut Session<T>,
     p: &ParamStore<T>,
     fc1: &[Linear],
     fc2: &[Linear],
     types: std::ops::Range<usize>,
-    x: Var,
+    x: Option<Var>,
     z: &[Var],
     g: &EdgeIndex,
     dropout: Dropout,
     tanh: bool,
 ) -> Option<Var> {
     let fused = dropout.p == 0.0 || !s.training();
+    let act = |s: &mut Session<T>, v: Var| if tanh { s.tape.tanh(v) } else { s.tape.relu(v) };
+    let x = match x {
+        Some(x) => x,
+        None if fused => {
+            let mut acc: Option<Var> = None;
+            for k in types {
+                let h1 = match fc1[k].bias {
+                    Some(b) => {
+                        let b = s.param(p, b);
+                        act(s, b)
+                    }
+                    None => s.tape.full(fc1[k].out_features, 1, T::ZERO),
+                };
+                let m = fc2[k].forward(s, p, h1);
+                let m = act(s, m);
+                let wsum = s.tape.scatter_add_cols(z[k], &g.dst, g.node_cols());
+                let agg = s.tape.matmul(m, wsum);
+                acc = Some(match acc {
+                    None => agg,
+                    Some(a) => s.tape.add(a, agg),
+                });
+            }
+            return acc;
+        }
+        None => s.tape.full(fc1[0].in_features / 2, g.node_cols(), T::ZERO),
+    };
     let mut acc: Option<Var> = None;
     for k in types {
         let agg = if fused {
@@ -218,10 +249,10 @@ fn messages<T: Scalar>(
                 .edge_messages(ps, pr, b1, w2, b2, z[k], &g.src, &g.dst, g.node_cols(), act)
         } else {
             let m = edge_first_layer(s, p, &fc1[k], x, g, None);
-            let m = if tanh { s.tape.tanh(m) } else { s.tape.relu(m) };
+            let m = act(s, m);
             let m = dropout.forward(s, m);
             let m = fc2[k].forward(s, p, m);
-            let m = if tanh { s.tape.tanh(m) } else { s.tape.relu(m) };
+            let m = act(s, m);
             let m = s.tape.mul_row(m, z[k]);
             s.tape.scatter_add_cols(m, &g.dst, g.node_cols())
         };
@@ -361,7 +392,7 @@ impl MlpDecoder {
             &self.msg_fc1,
             &self.msg_fc2,
             types,
-            x,
+            Some(x),
             z,
             g,
             self.dropout,
@@ -482,14 +513,15 @@ impl RnnDecoder {
     }
 
     /// One step: node inputs `x` (`D × B·N`), their state part `state`, the hidden state
-    /// `hid` (`H × B·N`), edge weights `z`. Returns `(next state, next hidden)`.
+    /// `hid` (`H × B·N`; `None` for the all-zero initial state, whose messages are computed
+    /// once instead of per edge), edge weights `z`. Returns `(next state, next hidden)`.
     pub fn step<T: Scalar>(
         &self,
         s: &mut Session<T>,
         p: &ParamStore<T>,
         x: Var,
         state: Var,
-        hid: Var,
+        hid: Option<Var>,
         z: &[Var],
         types: std::ops::Range<usize>,
         norm_types: usize,
@@ -529,9 +561,17 @@ impl RnnDecoder {
         let n = s.tape.add(inn, rh);
         let n = s.tape.tanh(n);
         // h' = n + i ⊙ (h − n)
-        let dh = s.tape.sub(hid, n);
-        let idh = s.tape.mul(i, dh);
-        let h_new = s.tape.add(n, idh);
+        let h_new = match hid {
+            Some(hid) => {
+                let dh = s.tape.sub(hid, n);
+                let idh = s.tape.mul(i, dh);
+                s.tape.add(n, idh)
+            }
+            None => {
+                let idh = s.tape.mul(i, n);
+                s.tape.sub(n, idh)
+            }
+        };
         let o = self.out_fc1.forward(s, p, h_new);
         let next = output_head(s, p, o, &self.out_fc2, &self.out_fc3, self.dropout, state);
         (next, h_new)

@@ -493,7 +493,9 @@ impl Nri {
                     AggNorm::FeatureDim => self.dims.node_input(),
                     AggNorm::NMinus1 => b.graph.nodes - 1,
                 };
-                let mut hid = s.tape.full(r.hidden, b.graph.node_cols(), T::ZERO);
+                // The initial hidden state is zero (`None`: its messages are the same on
+                // every edge and computed once).
+                let mut hid: Option<Var> = None;
                 let mut state = None;
                 for t in 0..c + horizon - 1 {
                     let (x, st) = if t < c {
@@ -517,7 +519,7 @@ impl Nri {
                         agg_div,
                         &b.graph,
                     );
-                    hid = h2;
+                    hid = Some(h2);
                     state = Some(next);
                     if t + 1 < c {
                         burn.push(next);

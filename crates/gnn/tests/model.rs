@@ -588,3 +588,67 @@ fn empty_batches_are_fine() {
     assert!(p.data.is_empty());
     assert!(model.infer_graph(&inp).unwrap().probs.is_empty());
 }
+
+/// The RNN decoder's first step from the zero hidden state (`hid = None`, messages computed
+/// once) equals the general step on an explicit zero matrix — values and every parameter
+/// gradient — with and without absent nodes.
+#[test]
+fn rnn_step_from_the_zero_state_equals_the_general_step() {
+    use faer::Mat;
+    use smg_autodiff::Gradients;
+    use smg_gnn::{EdgeIndex, RnnDecoder};
+    use smg_nn::{ParamStore, Session};
+    let (batch, nodes, d_in, ds, hidden, k) = (2, 4, 3, 2, 5, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut store = ParamStore::<f64>::new();
+    let dec = RnnDecoder::new(&mut store, "dec", d_in, ds, hidden, k, 0.0, &mut rng).unwrap();
+    for mask in [
+        None,
+        Some(vec![true, true, false, true, true, true, true, false]),
+    ] {
+        let g = EdgeIndex::new(batch, nodes, mask.as_deref());
+        let x = Mat::<f64>::from_fn(d_in, g.node_cols(), |_, _| f64::from(u(&mut rng)) * 0.5);
+        let z: Vec<Mat<f64>> = (0..k)
+            .map(|_| {
+                Mat::from_fn(1, g.edge_cols(), |_, e| {
+                    if g.edge_mask[e] {
+                        f64::from(u(&mut rng)).abs()
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect();
+        let run = |zero_state: bool| {
+            let mut s = Session::<f64>::new();
+            s.begin_recording(Mode::Train, 0);
+            let xv = s.tape.constant_from(&x);
+            let st = s.tape.slice_rows(xv, 0, ds);
+            let zv: Vec<_> = z.iter().map(|m| s.tape.constant_from(m)).collect();
+            let hid = (!zero_state).then(|| s.tape.full(hidden, g.node_cols(), 0.0));
+            let (next, h) = dec.step(&mut s, &store, xv, st, hid, &zv, 0..k, k, d_in, &g);
+            let (a, b) = (s.tape.sum(next), s.tape.sum(h));
+            let loss = s.tape.add(a, b);
+            let out = (s.tape.value(next).clone(), s.tape.value(h).clone());
+            let mut grads = Gradients::new();
+            s.tape.backward(loss, &mut grads);
+            (out, grads)
+        };
+        let ((n0, h0), g0) = run(true);
+        let ((n1, h1), g1) = run(false);
+        let close = |a: &Mat<f64>, b: &Mat<f64>| {
+            (0..a.nrows()).all(|i| (0..a.ncols()).all(|j| (a[(i, j)] - b[(i, j)]).abs() < 1e-12))
+        };
+        assert!(close(&n0, &n1) && close(&h0, &h1));
+        // The first message layer's weights see only zeros: the general step gives them an
+        // exactly zero gradient, the shortcut none (in a model they are used again later).
+        let zero = |a: &Mat<f64>| (0..a.nrows()).all(|i| (0..a.ncols()).all(|j| a[(i, j)] == 0.0));
+        for id in store.ids() {
+            match (g0.get(id), g1.get(id)) {
+                (Some(a), Some(b)) => assert!(close(a, b), "{}", store.name(id)),
+                (None, Some(b)) => assert!(zero(b), "{}", store.name(id)),
+                (a, b) => assert_eq!(a.is_some(), b.is_some(), "{}", store.name(id)),
+            }
+        }
+    }
+}
