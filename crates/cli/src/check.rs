@@ -48,8 +48,9 @@ pub struct SpringsArgs {
     /// Required permutation-invariant edge accuracy [default: 0.99].
     #[arg(long)]
     pub require: Option<f64>,
-    /// Checkpoint file written after every epoch; rerunning with the same options resumes
-    /// an interrupted check from it.
+    /// Checkpoint file written after every epoch; rerunning with the same options (more
+    /// epochs allowed) resumes an interrupted check from it. The settings are kept in
+    /// `<checkpoint>.settings.json`; other settings are refused.
     #[arg(long)]
     pub checkpoint: Option<std::path::PathBuf>,
     /// Print the full report as JSON.

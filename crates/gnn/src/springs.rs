@@ -183,6 +183,7 @@ pub fn springs_check_with(
     progress: &(dyn Fn(&SpringsEpoch) + Sync),
 ) -> Result<SpringsReport, GnnError> {
     let t0 = std::time::Instant::now();
+    guard_checkpoint(c)?;
     let cfg = SpringsConfig {
         balls: c.balls,
         ..SpringsConfig::default()
@@ -226,4 +227,78 @@ pub fn springs_check_with(
         training,
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// The file beside a check's checkpoint that records the settings it was started with.
+pub fn checkpoint_settings_path(checkpoint: &std::path::Path) -> std::path::PathBuf {
+    let mut name = checkpoint.as_os_str().to_owned();
+    name.push(".settings.json");
+    std::path::PathBuf::from(name)
+}
+
+/// A resumed check must be the same check: the settings that shape the data and the training
+/// (everything but `epochs`, which may be extended, the threshold and the path) are written
+/// beside a new checkpoint and compared when an existing one is resumed.
+fn guard_checkpoint(c: &SpringsCheck) -> Result<(), GnnError> {
+    let Some(ck) = &c.checkpoint else {
+        return Ok(());
+    };
+    let sidecar = checkpoint_settings_path(ck);
+    let identity = |c: &SpringsCheck| SpringsCheck {
+        epochs: 0,
+        required_accuracy: 0.0,
+        checkpoint: None,
+        ..c.clone()
+    };
+    let file_err = |path: &std::path::Path, message: String| GnnError::File {
+        path: path.to_path_buf(),
+        message,
+    };
+    if ck.exists() {
+        let text = std::fs::read_to_string(&sidecar).map_err(|e| {
+            file_err(
+                &sidecar,
+                format!(
+                    "cannot read the settings of the existing checkpoint {} ({e}); \
+                     delete the checkpoint to start afresh",
+                    ck.display()
+                ),
+            )
+        })?;
+        let was: SpringsCheck = serde_json::from_str(&text)
+            .map_err(|e| file_err(&sidecar, format!("not a springs-check settings file: {e}")))?;
+        if identity(&was) != identity(c) {
+            let a = serde_json::to_value(identity(&was)).unwrap_or_default();
+            let b = serde_json::to_value(identity(c)).unwrap_or_default();
+            let differ: Vec<String> = a
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(k, v)| b.get(k.as_str()) != Some(*v))
+                .map(|(k, v)| {
+                    format!(
+                        "{k}: checkpoint {v}, now {}",
+                        b.get(k.as_str()).unwrap_or(&serde_json::Value::Null)
+                    )
+                })
+                .collect();
+            return Err(file_err(
+                ck,
+                format!(
+                    "this checkpoint belongs to a check with other settings ({}); \
+                     use the same options or delete it",
+                    differ.join("; ")
+                ),
+            ));
+        }
+        Ok(())
+    } else {
+        let text = serde_json::to_string_pretty(&identity(c))
+            .map_err(|e| file_err(&sidecar, e.to_string()))?;
+        if let Some(dir) = sidecar.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e.to_string()))?;
+        }
+        smg_nn::checkpoint::write_atomic(&sidecar, text.as_bytes())?;
+        Ok(())
+    }
 }

@@ -551,6 +551,17 @@ fn springs_check_resumes_from_its_checkpoint_bit_identically() {
     assert_eq!(resumed.training.valid_losses, whole.training.valid_losses);
     assert_eq!(resumed.edge_accuracy, whole.edge_accuracy);
     assert_eq!(resumed.valid_accuracy[0], whole.valid_accuracy[1]);
+    // Resuming with settings that change the data or the training is refused, naming them.
+    let other = smg_gnn::springs::springs_check(&smg_gnn::springs::SpringsCheck {
+        train: 40,
+        ..ck.clone()
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        other.contains("springs.ckpt") && other.contains("train"),
+        "{other}"
+    );
     // The learning-rate decay is part of the run: without it the second epoch differs.
     let flat = smg_gnn::springs::springs_check(&smg_gnn::springs::SpringsCheck {
         lr_decay_every: 0,
