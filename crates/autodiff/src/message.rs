@@ -421,12 +421,19 @@ fn backward_impl<T: Scalar>(
                 d[(0, ed)] = kernels::dot(gm, y);
             }
             let gzc = gz.col_as_slice_mut(j);
-            for ((o, &gmv), &yv) in gzc.iter_mut().zip(gm).zip(y) {
-                *o = gmv * w * deriv(yv);
-            }
-            if let Some(d) = &mut db2 {
-                for (o, &x) in d.col_as_slice_mut(0).iter_mut().zip(gz.col_as_slice(j)) {
-                    *o += x;
+            // One pass: the pre-activation gradient and (in edge order) the second bias.
+            match &mut db2 {
+                Some(d) => {
+                    let d = d.col_as_slice_mut(0);
+                    for (((o, &gmv), &yv), acc) in gzc.iter_mut().zip(gm).zip(y).zip(d) {
+                        *o = gmv * w * deriv(yv);
+                        *acc += *o;
+                    }
+                }
+                None => {
+                    for ((o, &gmv), &yv) in gzc.iter_mut().zip(gm).zip(y) {
+                        *o = gmv * w * deriv(yv);
+                    }
                 }
             }
         }
@@ -453,26 +460,43 @@ fn backward_impl<T: Scalar>(
                 par,
             );
             // One pass per edge: the first activation's derivative, the first bias, and the
-            // scatter onto senders and receivers.
+            // scatter onto senders and receivers (each sum in edge order).
             for j in 0..n {
                 let gc = gh.col_as_slice_mut(j);
-                for (o, &y) in gc.iter_mut().zip(h1.col_as_slice(j)) {
-                    *o *= deriv(y);
-                }
-                let gc = gh.col_as_slice(j);
-                if let Some(d) = &mut db1 {
-                    for (o, &x) in d.col_as_slice_mut(0).iter_mut().zip(gc) {
-                        *o += x;
+                let hc = h1.col_as_slice(j);
+                match (&mut db1, &mut dps, &mut dpr) {
+                    (Some(b), Some(s), Some(r)) => {
+                        let b = b.col_as_slice_mut(0);
+                        let (sc, rc) = (s.col_as_slice_mut(bsrc[j]), r.col_as_slice_mut(bdst[j]));
+                        for ((((g, &y), bo), so), ro) in
+                            gc.iter_mut().zip(hc).zip(b).zip(sc).zip(rc)
+                        {
+                            let x = *g * deriv(y);
+                            *bo += x;
+                            *so += x;
+                            *ro += x;
+                        }
                     }
-                }
-                if let Some(d) = &mut dps {
-                    for (o, &x) in d.col_as_slice_mut(bsrc[j]).iter_mut().zip(gc) {
-                        *o += x;
-                    }
-                }
-                if let Some(d) = &mut dpr {
-                    for (o, &x) in d.col_as_slice_mut(bdst[j]).iter_mut().zip(gc) {
-                        *o += x;
+                    (db1, dps, dpr) => {
+                        for (o, &y) in gc.iter_mut().zip(hc) {
+                            *o *= deriv(y);
+                        }
+                        let gc = gh.col_as_slice(j);
+                        if let Some(d) = db1 {
+                            for (o, &x) in d.col_as_slice_mut(0).iter_mut().zip(gc) {
+                                *o += x;
+                            }
+                        }
+                        if let Some(d) = dps {
+                            for (o, &x) in d.col_as_slice_mut(bsrc[j]).iter_mut().zip(gc) {
+                                *o += x;
+                            }
+                        }
+                        if let Some(d) = dpr {
+                            for (o, &x) in d.col_as_slice_mut(bdst[j]).iter_mut().zip(gc) {
+                                *o += x;
+                            }
+                        }
                     }
                 }
             }
