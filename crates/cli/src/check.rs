@@ -18,7 +18,7 @@ pub struct SpringsArgs {
     /// Balls [default: 5].
     #[arg(long)]
     pub balls: Option<usize>,
-    /// Training trajectories (the paper used 50,000) [default: the check's reduced size].
+    /// Training trajectories (the paper used 50,000) [default: 20000].
     #[arg(long)]
     pub train: Option<usize>,
     /// Validation trajectories [default: 500].
@@ -27,7 +27,7 @@ pub struct SpringsArgs {
     /// Test trajectories [default: 1000].
     #[arg(long)]
     pub test: Option<usize>,
-    /// Epochs [default: the check's budget].
+    /// Epochs [default: 36].
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Hidden size of encoder and decoder [default: 256].
@@ -39,7 +39,7 @@ pub struct SpringsArgs {
     /// Adam learning rate [default: 5e-4].
     #[arg(long)]
     pub lr: Option<f64>,
-    /// Epochs between halvings of the learning rate; 0 = never [default: the check's].
+    /// Epochs between halvings of the learning rate; 0 = never [default: 12].
     #[arg(long)]
     pub lr_decay_every: Option<usize>,
     /// Seed of data and training [default: 42].

@@ -11,7 +11,8 @@ use crate::graph::{edge_endpoints, num_edges};
 use crate::model::Nri;
 use crate::train::{NriTrainConfig, fit_with};
 
-/// Settings of the springs check. Defaults: 5 balls, 49 frames, a reduced training set,
+/// Settings of the springs check. Defaults: 5 balls, 49 frames, a reduced training set
+/// (20,000 trajectories, 36 epochs, the learning rate halved every 12 epochs),
 /// NRI's architecture (hidden 256, K = 2, τ 0.5, σ² 5e−5) with `skip_first`, which pins the
 /// meaning of the edge types (without it training stalls at chance for many epochs, as the
 /// reference's users report).
@@ -37,7 +38,7 @@ pub struct SpringsCheck {
     /// Adam learning rate (the reference's 5e−4).
     pub lr: f64,
     /// Epochs between halvings of the learning rate (the reference: 200, i.e. never within
-    /// a short budget; 0 = never).
+    /// a short budget; the check: 12; 0 = never).
     pub lr_decay_every: usize,
     /// Seed of data and training.
     pub seed: u64,
@@ -52,15 +53,15 @@ impl Default for SpringsCheck {
     fn default() -> Self {
         Self {
             balls: 5,
-            train: 6000,
+            train: 20000,
             valid: 500,
             test: 1000,
-            epochs: 20,
+            epochs: 36,
             hidden: 256,
             batch_size: 32,
             shards: 2,
             lr: 5e-4,
-            lr_decay_every: 200,
+            lr_decay_every: 12,
             seed: 42,
             required_accuracy: 0.99,
             checkpoint: None,
