@@ -30,9 +30,13 @@ pub struct SpringsArgs {
     /// Epochs [default: 36].
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Hidden size of encoder and decoder [default: 256].
+    /// Hidden size of the encoder [default: 256].
     #[arg(long)]
     pub hidden: Option<usize>,
+    /// Hidden size of the decoder's message and output MLPs (the NRI reference: 256; 64
+    /// learns the springs as fast per epoch in half the time) [default: 64].
+    #[arg(long)]
+    pub decoder_hidden: Option<usize>,
     /// Parallel batch shards [default: 2].
     #[arg(long)]
     pub shards: Option<usize>,
@@ -69,6 +73,7 @@ impl SpringsArgs {
             test: self.test.unwrap_or(d.test),
             epochs: self.epochs.unwrap_or(d.epochs),
             hidden: self.hidden.unwrap_or(d.hidden),
+            decoder_hidden: self.decoder_hidden.or(d.decoder_hidden),
             shards: self.shards.unwrap_or(d.shards),
             lr: self.lr.unwrap_or(d.lr),
             lr_decay_every: self.lr_decay_every.unwrap_or(d.lr_decay_every),

@@ -85,6 +85,8 @@ fn check_springs_fails_loudly_below_the_threshold() {
         "1",
         "--hidden",
         "8",
+        "--decoder-hidden",
+        "4",
         "--require",
         "0.0",
         "--json",
@@ -96,4 +98,6 @@ fn check_springs_fails_loudly_below_the_threshold() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["edge_accuracy_perm"].as_f64().unwrap() >= 0.5);
+    assert_eq!(v["settings"]["hidden"], 8);
+    assert_eq!(v["settings"]["decoder_hidden"], 4);
 }

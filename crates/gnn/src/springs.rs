@@ -13,9 +13,11 @@ use crate::train::{NriTrainConfig, fit_with};
 
 /// Settings of the springs check. Defaults: 5 balls, 49 frames, a reduced training set
 /// (20,000 trajectories, 36 epochs, the learning rate halved every 12 epochs),
-/// NRI's architecture (hidden 256, K = 2, τ 0.5, σ² 5e−5) with `skip_first`, which pins the
-/// meaning of the edge types (without it training stalls at chance for many epochs, as the
-/// reference's users report).
+/// NRI's architecture (K = 2, τ 0.5, σ² 5e−5, the reference encoder with hidden 256) with a
+/// narrower MLP decoder (hidden 64: the same accuracy per epoch as the reference's 256 in
+/// half the time, see `docs/validation.md`) and `skip_first`, which pins the meaning of the
+/// edge types (without it training stalls at chance for many epochs, as the reference's users
+/// report).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SpringsCheck {
@@ -29,8 +31,14 @@ pub struct SpringsCheck {
     pub test: usize,
     /// Epochs.
     pub epochs: usize,
-    /// Hidden size of encoder and decoder.
+    /// Hidden size of the encoder (and of the decoder unless `decoder_hidden` is set).
     pub hidden: usize,
+    /// Hidden size of the decoder's message and output MLPs (default 64; the reference: 256);
+    /// `None`: `hidden`. (A settings
+    /// file without this field — written before it existed — means `None`, whatever the
+    /// default.)
+    #[serde(default)]
+    pub decoder_hidden: Option<usize>,
     /// Mini-batch size.
     pub batch_size: usize,
     /// Parallel batch shards.
@@ -58,6 +66,7 @@ impl Default for SpringsCheck {
             test: 1000,
             epochs: 36,
             hidden: 256,
+            decoder_hidden: Some(64),
             batch_size: 32,
             shards: 2,
             lr: 5e-4,
@@ -96,7 +105,7 @@ pub fn springs_train_config(c: &SpringsCheck) -> NriTrainConfig {
         model: NriConfig {
             edge_types: 2,
             encoder_hidden: c.hidden,
-            decoder_hidden: c.hidden,
+            decoder_hidden: c.decoder_hidden.unwrap_or(c.hidden),
             decoder: DecoderKind::Mlp,
             skip_first: true,
             supervision: Supervision::Unsupervised,

@@ -496,6 +496,7 @@ fn springs_pipeline_learns_something_quickly() {
         test: 32,
         epochs: 2,
         hidden: 16,
+        decoder_hidden: None,
         batch_size: 16,
         ..Default::default()
     };
@@ -528,6 +529,7 @@ fn springs_check_resumes_from_its_checkpoint_bit_identically() {
         test: 16,
         epochs: 2,
         hidden: 8,
+        decoder_hidden: None,
         batch_size: 16,
         lr_decay_every: 1,
         ..Default::default()
@@ -576,6 +578,34 @@ fn springs_check_resumes_from_its_checkpoint_bit_identically() {
         flat.training.train_losses[1],
         whole.training.train_losses[1]
     );
+}
+
+#[test]
+fn springs_decoder_hidden_sets_only_the_decoder() {
+    use smg_gnn::springs::{SpringsCheck, springs_train_config};
+    let same = springs_train_config(&SpringsCheck {
+        hidden: 32,
+        decoder_hidden: None,
+        ..Default::default()
+    });
+    assert_eq!(
+        (same.model.encoder_hidden, same.model.decoder_hidden),
+        (32, 32)
+    );
+    let small = springs_train_config(&SpringsCheck {
+        hidden: 32,
+        decoder_hidden: Some(8),
+        ..Default::default()
+    });
+    assert_eq!(
+        (small.model.encoder_hidden, small.model.decoder_hidden),
+        (32, 8)
+    );
+    // A settings file written before the field existed means "decoder as wide as encoder".
+    let mut old = serde_json::to_value(SpringsCheck::default()).unwrap();
+    old.as_object_mut().unwrap().remove("decoder_hidden");
+    let back: SpringsCheck = serde_json::from_value(old).unwrap();
+    assert_eq!(back.decoder_hidden, None);
 }
 
 #[test]

@@ -14,11 +14,12 @@ use smg_nn::{
     train,
 };
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("smg-nn-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh directory, removed when the returned guard drops (tests leave nothing behind).
+fn tmpdir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("smg-nn-test-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 #[test]
@@ -276,7 +277,7 @@ fn resume_equals_uninterrupted() {
     let task = Regression::new(&mut s1, 5);
     let full = train(&task, &mut s1, &config(7, None), 0).unwrap();
 
-    let path = dir.join("ck.smgckpt");
+    let path = dir.path().join("ck.smgckpt");
     let mut s2 = ParamStore::new();
     let task2 = Regression::new(&mut s2, 5);
     let arch = architecture_hash("regression-test", &s2);
@@ -309,7 +310,7 @@ fn resume_equals_uninterrupted() {
 #[test]
 fn non_finite_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint() {
     let dir = tmpdir("nan");
-    let path = dir.join("ck.smgckpt");
+    let path = dir.path().join("ck.smgckpt");
     let mut store = ParamStore::new();
     let mut task = Regression::new(&mut store, 3);
     task.poison_after = Some(6 * 2 + 3); // 6 batches per epoch: NaN in epoch 2, batch 3
@@ -340,7 +341,7 @@ fn checkpoint_errors_are_clear() {
     let mut store = ParamStore::new();
     let _task = Regression::new(&mut store, 3);
     let arch = architecture_hash("a", &store);
-    let path = dir.join("model.smgckpt");
+    let path = dir.path().join("model.smgckpt");
     let ck = Checkpoint::of_store(&store, 4, Some(Optimizer::Adam(Adam::new(1e-3))));
     ck.save(&path, arch).unwrap();
     let back = Checkpoint::load(&path, arch).unwrap();
@@ -355,7 +356,7 @@ fn checkpoint_errors_are_clear() {
         "{e}"
     );
     // Truncated.
-    let p2 = dir.join("trunc.smgckpt");
+    let p2 = dir.path().join("trunc.smgckpt");
     std::fs::write(&p2, &bytes[..bytes.len() - 10]).unwrap();
     let e = Checkpoint::load(&p2, arch).unwrap_err();
     assert!(
@@ -395,7 +396,7 @@ fn checkpoint_errors_are_clear() {
     ));
     // Missing file.
     assert!(matches!(
-        Checkpoint::load(&dir.join("none"), arch).unwrap_err(),
+        Checkpoint::load(&dir.path().join("none"), arch).unwrap_err(),
         NnError::Io { .. }
     ));
     // Right hash but tensors of another model (hash deliberately reused).
@@ -411,7 +412,7 @@ fn checkpoint_errors_are_clear() {
     let e = train(&task2, &mut s2, &cfg, arch ^ 7).unwrap_err();
     assert!(matches!(e, NnError::Architecture { .. }));
     // No temporary files are left behind.
-    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()
         .filter_map(|e| e.ok())
         .filter(|e| e.file_name().to_string_lossy().contains(".tmp-"))
