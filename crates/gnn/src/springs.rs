@@ -34,9 +34,8 @@ pub struct SpringsCheck {
     /// Hidden size of the encoder (and of the decoder unless `decoder_hidden` is set).
     pub hidden: usize,
     /// Hidden size of the decoder's message and output MLPs (default 64; the reference: 256);
-    /// `None`: `hidden`. (A settings
-    /// file without this field — written before it existed — means `None`, whatever the
-    /// default.)
+    /// `None`: `hidden`. A settings file without this field (written before it existed) means
+    /// `None`, whatever the default.
     #[serde(default)]
     pub decoder_hidden: Option<usize>,
     /// Mini-batch size.
