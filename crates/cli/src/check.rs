@@ -37,6 +37,13 @@ pub struct SpringsArgs {
     /// learns the springs as fast per epoch in half the time) [default: 64].
     #[arg(long)]
     pub decoder_hidden: Option<usize>,
+    /// Batches of 8 whole trajectories (their 4 decoder windows each, 32 windows), each
+    /// trajectory encoded once, instead of 32 independent windows each encoded on its own:
+    /// the same loss with a quarter of the encoder's work, ≈ 1.7× faster per epoch, but
+    /// slower to learn per epoch (98.86 % test accuracy after the default 36 epochs; see
+    /// docs/validation.md).
+    #[arg(long)]
+    pub group_by_sample: bool,
     /// Parallel batch shards [default: 2].
     #[arg(long)]
     pub shards: Option<usize>,
@@ -80,7 +87,12 @@ impl SpringsArgs {
             seed: self.seed.unwrap_or(d.seed),
             required_accuracy: self.require.unwrap_or(d.required_accuracy),
             checkpoint: self.checkpoint.clone().or(d.checkpoint),
-            batch_size: d.batch_size,
+            batch_size: if self.group_by_sample {
+                d.batch_size / 4
+            } else {
+                d.batch_size
+            },
+            group_by_sample: self.group_by_sample || d.group_by_sample,
         }
     }
 }

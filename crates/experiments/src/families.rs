@@ -204,6 +204,9 @@ fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig
         first_start: req.windows.context - ctx,
         stride: req.windows.stride,
         max_windows_per_sample: req.windows.max_per_sample,
+        // Windows drawn independently, as the thesis' code trains (its encoder runs once per
+        // window); `group_by_sample` would encode each sample once per batch.
+        group_by_sample: false,
         train: smg_nn::TrainConfig {
             epochs: s.epochs,
             batch_size: s.batch_size,

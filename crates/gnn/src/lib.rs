@@ -112,6 +112,21 @@ pub mod testing {
         }
     }
 
+    /// The encoder groups of `batch` (items sharing their encoder input): the number of
+    /// distinct inputs and whether each occurs equally often; `None` if all are distinct.
+    pub fn encoder_groups(batch: &PreparedBatch) -> Option<(usize, bool)> {
+        batch
+            .0
+            .enc_groups
+            .as_ref()
+            .map(|g| (g.distinct(), g.uniform))
+    }
+
+    /// Forgets the encoder groups of `batch`, so that every item is encoded on its own.
+    pub fn drop_encoder_groups(batch: &mut PreparedBatch) {
+        batch.0.enc_groups = None;
+    }
+
     /// The model's training loss on `batch` with the parameters `p` (e.g. `model.store.cast()`).
     ///
     /// # Panics

@@ -102,6 +102,102 @@ pub(crate) struct Prepared<T: Scalar> {
     pub targets: Vec<Mat<T>>,
     /// Ground-truth edge types per edge column (when given).
     pub labels: Option<Vec<usize>>,
+    /// Batch items that share their encoder input (e.g. several decoder windows of one
+    /// sample): the encoder then runs once per distinct input (see [`EncoderGroups`]).
+    pub enc_groups: Option<EncoderGroups<T>>,
+}
+
+/// The distinct encoder inputs of a batch in which some items repeat another's exactly (the
+/// same frames and node mask): several decoder windows of one sample share the sample's
+/// encoder frames. [`Nri::logits`] encodes each distinct input once and copies its edge
+/// logits to every item that has it, instead of encoding every item.
+///
+/// In evaluation (BatchNorm with running statistics) this is the same computation. In
+/// training BatchNorm normalises with the batch's statistics, which are unchanged only when
+/// every distinct input occurs equally often (`uniform`): the mean and variance over `m`
+/// copies of each input equal those over one copy. Training uses the groups only then (and
+/// without dropout, whose masks would otherwise be shared by the copies), so the loss and its
+/// gradient are the same function of the parameters either way, up to rounding. One
+/// difference remains: the unbiasing factor `n/(n−1)` of BatchNorm's running variance counts
+/// the distinct edge columns — as in the reference NRI, which encodes each trajectory once.
+pub(crate) struct EncoderGroups<T: Scalar> {
+    /// Encoder input of the distinct items, `T_enc·D × U·N`.
+    enc_x: Mat<T>,
+    /// Graph of the distinct items.
+    graph: EdgeIndex,
+    /// For every edge column of the batch (`B·E`), its edge column among the distinct items.
+    edge_cols: Vec<usize>,
+    /// Whether every distinct input occurs equally often.
+    pub(crate) uniform: bool,
+}
+
+impl<T: Scalar> EncoderGroups<T> {
+    /// Number of distinct encoder inputs.
+    pub(crate) fn distinct(&self) -> usize {
+        self.graph.batch
+    }
+}
+
+/// Groups the batch items (`n` columns each of `enc_x`) with bit-identical encoder input and
+/// node mask; `None` if every item is distinct.
+fn encoder_groups<T: Scalar>(
+    enc_x: &Mat<T>,
+    mask: &[bool],
+    b: usize,
+    n: usize,
+) -> Option<EncoderGroups<T>> {
+    let same = |i: usize, j: usize| {
+        mask[i * n..(i + 1) * n] == mask[j * n..(j + 1) * n]
+            && (0..n).all(|c| {
+                enc_x
+                    .col_as_slice(i * n + c)
+                    .iter()
+                    .zip(enc_x.col_as_slice(j * n + c))
+                    .all(|(x, y)| x.to_f64().to_bits() == y.to_f64().to_bits())
+            })
+    };
+    // First-occurrence order: `reps` are the items that start a group.
+    let mut reps: Vec<usize> = Vec::new();
+    let mut group = Vec::with_capacity(b);
+    for i in 0..b {
+        // Windows of one sample are usually adjacent: try the latest group first.
+        match reps.iter().rev().position(|&r| same(r, i)) {
+            Some(back) => group.push(reps.len() - 1 - back),
+            None => {
+                group.push(reps.len());
+                reps.push(i);
+            }
+        }
+    }
+    if reps.len() == b {
+        return None;
+    }
+    let mut counts = vec![0usize; reps.len()];
+    for &g in &group {
+        counts[g] += 1;
+    }
+    let uniform = counts.iter().all(|&c| c == counts[0]);
+    let u = reps.len();
+    let mut x = Mat::<T>::zeros(enc_x.nrows(), u * n);
+    let mut umask = Vec::with_capacity(u * n);
+    for (k, &r) in reps.iter().enumerate() {
+        for c in 0..n {
+            x.col_as_slice_mut(k * n + c)
+                .copy_from_slice(enc_x.col_as_slice(r * n + c));
+        }
+        umask.extend_from_slice(&mask[r * n..(r + 1) * n]);
+    }
+    let ne = num_edges(n);
+    let edge_cols = group
+        .iter()
+        .flat_map(|&g| (0..ne).map(move |e| g * ne + e))
+        .collect();
+    Some(EncoderGroups {
+        enc_x: x,
+        graph: EdgeIndex::new(u, n, Some(&umask)),
+        edge_cols,
+        uniform,
+    })
 }
 
 fn unsupported(model: &str, reason: String) -> ModelError {
@@ -345,6 +441,7 @@ impl Nri {
                 Some(l)
             }
         };
+        let enc_groups = encoder_groups(&enc_x, &input.mask, b, n);
         Ok(Prepared {
             graph,
             enc_x,
@@ -352,6 +449,7 @@ impl Nri {
             step_actions,
             targets,
             labels,
+            enc_groups,
         })
     }
 }
@@ -378,13 +476,21 @@ fn one_hot<T: Scalar>(s: &mut Session<T>, labels: &[usize], k: usize) -> Var {
 }
 
 impl Nri {
-    /// Encoder logits `K × B·E`.
+    /// Encoder logits `K × B·E`: once per distinct encoder input when items share one (see
+    /// [`EncoderGroups`]).
     pub(crate) fn logits<T: Scalar>(
         &self,
         s: &mut Session<T>,
         p: &ParamStore<T>,
         b: &Prepared<T>,
     ) -> Var {
+        if let Some(g) = &b.enc_groups
+            && (!s.training() || (g.uniform && self.config.dropout == 0.0))
+        {
+            let x = s.tape.constant_from(&g.enc_x);
+            let lg = self.encoder.forward(s, p, x, &g.graph);
+            return s.tape.gather_cols(lg, &g.edge_cols);
+        }
         let x = s.tape.constant_from(&b.enc_x);
         self.encoder.forward(s, p, x, &b.graph)
     }

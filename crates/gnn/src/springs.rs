@@ -38,8 +38,16 @@ pub struct SpringsCheck {
     /// `None`, whatever the default.
     #[serde(default)]
     pub decoder_hidden: Option<usize>,
-    /// Mini-batch size.
+    /// Mini-batch size: decoder windows (default 32), or trajectories when
+    /// `group_by_sample` (each brings its 4 windows).
     pub batch_size: usize,
+    /// Batches of whole trajectories, each encoded once for its 4 decoder windows (as the
+    /// reference NRI encodes each trajectory once), instead of independent windows each
+    /// encoded on its own: the same loss with a quarter of the encoder's work, ≈ 1.7× faster
+    /// per epoch, but with fewer distinct trajectories per batch it learns more slowly per
+    /// epoch (measured in `docs/validation.md`). Default `false`.
+    #[serde(default)]
+    pub group_by_sample: bool,
     /// Parallel batch shards.
     pub shards: usize,
     /// Adam learning rate (the reference's 5e−4).
@@ -67,6 +75,7 @@ impl Default for SpringsCheck {
             hidden: 256,
             decoder_hidden: Some(64),
             batch_size: 32,
+            group_by_sample: false,
             shards: 2,
             lr: 5e-4,
             lr_decay_every: 12,
@@ -119,6 +128,7 @@ pub fn springs_train_config(c: &SpringsCheck) -> NriTrainConfig {
         first_start: 0,
         stride: 10,
         max_windows_per_sample: None,
+        group_by_sample: c.group_by_sample,
         train: TrainConfig {
             epochs: c.epochs,
             batch_size: c.batch_size,

@@ -35,6 +35,13 @@ pub struct NriTrainConfig {
     pub stride: usize,
     /// At most this many windows per sample.
     pub max_windows_per_sample: Option<usize>,
+    /// Batches of whole samples: `train.batch_size` counts samples, each bringing all its
+    /// windows, instead of windows drawn independently. The windows of a sample share its
+    /// encoder frames, so the encoder then runs once per sample rather than once per window
+    /// (with W windows per sample, W times less encoder work; the loss is the same function —
+    /// see `EncoderGroups` in the model). The reference NRI trains this way: one encoding per
+    /// trajectory, decoded with teacher forcing restarted every `prediction_steps`.
+    pub group_by_sample: bool,
     /// Optimisation (epochs, batch size, Adam, StepLR, early stopping, checkpoint path).
     pub train: TrainConfig,
 }
@@ -50,6 +57,7 @@ impl Default for NriTrainConfig {
             first_start: 0,
             stride: 5,
             max_windows_per_sample: None,
+            group_by_sample: false,
             train: TrainConfig {
                 epochs: 220,
                 batch_size: 32,
@@ -85,6 +93,9 @@ struct NriTask<'a> {
     train: &'a Dataset,
     valid: &'a Dataset,
     train_windows: Vec<ForecastWindow>,
+    /// Training items as ranges of `train_windows`: one window each, or (grouped by sample)
+    /// all windows of one sample.
+    train_items: Vec<std::ops::Range<usize>>,
     valid_windows: Vec<ForecastWindow>,
     batch_size: usize,
     on_epoch: Option<&'a EpochObserver<'a>>,
@@ -118,7 +129,7 @@ impl NriTask<'_> {
 
 impl Task for NriTask<'_> {
     fn num_train(&self) -> usize {
-        self.train_windows.len()
+        self.train_items.len()
     }
 
     fn train_loss(
@@ -127,7 +138,14 @@ impl Task for NriTask<'_> {
         p: &ParamStore<f32>,
         batch: &[usize],
     ) -> Result<Var, NnError> {
-        let windows: Vec<ForecastWindow> = batch.iter().map(|&i| self.train_windows[i]).collect();
+        let windows: Vec<ForecastWindow> = batch
+            .iter()
+            .flat_map(|&i| {
+                self.train_windows[self.train_items[i].clone()]
+                    .iter()
+                    .copied()
+            })
+            .collect();
         Ok(self.batch_loss(s, p, self.train, &windows)?.0)
     }
 
@@ -208,6 +226,11 @@ fn fit_impl(
     let spec = cfg.window_spec();
     let train_windows = spec.windows(train)?;
     let valid_windows = spec.windows(valid)?;
+    let train_items = if cfg.group_by_sample {
+        group_ranges(&train_windows)
+    } else {
+        (0..train_windows.len()).map(|i| i..i + 1).collect()
+    };
     if valid_windows.is_empty() {
         return Err(GnnError::Data("the validation set has no windows".into()));
     }
@@ -226,6 +249,7 @@ fn fit_impl(
             train,
             valid,
             train_windows,
+            train_items,
             valid_windows,
             batch_size: cfg.train.batch_size,
             on_epoch,
@@ -234,4 +258,29 @@ fn fit_impl(
     };
     model.store = store;
     Ok((model, report))
+}
+
+/// Ranges of consecutive windows of the same sample.
+fn group_ranges(windows: &[ForecastWindow]) -> Vec<std::ops::Range<usize>> {
+    let mut out: Vec<std::ops::Range<usize>> = Vec::new();
+    for (i, w) in windows.iter().enumerate() {
+        match out.last_mut() {
+            Some(r) if windows[r.start].sample == w.sample => r.end = i + 1,
+            _ => out.push(i..i + 1),
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_are_grouped_by_consecutive_sample() {
+        let w = |sample, start| ForecastWindow { sample, start };
+        let ws = [w(0, 0), w(0, 5), w(2, 0), w(3, 0), w(3, 5), w(3, 10)];
+        assert_eq!(group_ranges(&ws), vec![0..2, 2..3, 3..6]);
+        assert!(group_ranges(&[]).is_empty());
+    }
 }

@@ -693,3 +693,135 @@ fn rnn_step_from_the_zero_state_equals_the_general_step() {
         }
     }
 }
+
+/// Copies the encoder frames of batch item `from` onto item `to` (their contexts differ).
+fn share_encoder(inp: &mut ForecastInput, from: usize, to: usize) {
+    let e = inp.encoder.as_mut().unwrap();
+    let (frames, nodes, dims) = (
+        e.state.shape.frames,
+        e.state.shape.nodes,
+        e.state.shape.dims,
+    );
+    let per = frames * nodes * dims;
+    let src: Vec<f32> = e.state.data[from * per..(from + 1) * per].to_vec();
+    e.state.data[to * per..(to + 1) * per].copy_from_slice(&src);
+    let fa = e.actions.shape.frames * e.actions.shape.dims;
+    let src: Vec<f32> = e.actions.data[from * fa..(from + 1) * fa].to_vec();
+    e.actions.data[to * fa..(to + 1) * fa].copy_from_slice(&src);
+}
+
+/// Loss and gradients (f64, training mode, fixed Gumbel seed) of a prepared batch.
+fn loss_and_grads(
+    model: &Nri,
+    p: &smg_nn::ParamStore<f64>,
+    batch: &smg_gnn::testing::PreparedBatch,
+) -> (f64, Vec<Vec<f64>>) {
+    let mut s = smg_nn::Session::<f64>::new();
+    s.begin_recording(Mode::Train, 11);
+    let l = smg_gnn::testing::loss(model, &mut s, p, batch);
+    let mut g = smg_autodiff::Gradients::new();
+    s.tape.backward(l, &mut g);
+    let grads = p
+        .param_ids()
+        .map(|id| {
+            g.get(id)
+                .map(|m| {
+                    (0..m.ncols())
+                        .flat_map(|c| (0..m.nrows()).map(move |r| m[(r, c)]))
+                        .collect()
+                })
+                .unwrap_or_default()
+        })
+        .collect();
+    (s.tape.scalar(l), grads)
+}
+
+#[test]
+fn windows_sharing_encoder_frames_are_encoded_once_with_the_same_loss_and_gradients() {
+    for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
+        // Without dropout (with it, every item keeps its own encoding and masks).
+        let cfg = NriConfig {
+            dropout: 0.0,
+            ..tiny(dec, Supervision::Unsupervised, 2, false)
+        };
+        let model = Nri::new(
+            cfg,
+            NriDims {
+                state_dims: 2,
+                action_dims: 1,
+                encoder_frames: 3,
+            },
+        )
+        .unwrap();
+        let p = model.store.cast::<f64>();
+        // Items 0, 1 share one encoder input and 2, 3 another (each occurs twice).
+        let (mut inp, target) = input(4, 3, 2, 2, 2, 1, Some(3), 9);
+        share_encoder(&mut inp, 0, 1);
+        share_encoder(&mut inp, 2, 3);
+        let grouped = smg_gnn::testing::prepare(&model, &inp, &target);
+        assert_eq!(smg_gnn::testing::encoder_groups(&grouped), Some((2, true)));
+        let mut each = smg_gnn::testing::prepare(&model, &inp, &target);
+        smg_gnn::testing::drop_encoder_groups(&mut each);
+        let (la, ga) = loss_and_grads(&model, &p, &grouped);
+        let (lb, gb) = loss_and_grads(&model, &p, &each);
+        assert!(
+            (la - lb).abs() <= 1e-12 * lb.abs().max(1.0),
+            "{dec:?}: loss {la} vs {lb}"
+        );
+        for (i, (a, b)) in ga.iter().zip(&gb).enumerate() {
+            assert_eq!(a.len(), b.len(), "{dec:?}: parameter {i}");
+            for (x, y) in a.iter().zip(b) {
+                assert!(
+                    (x - y).abs() <= 1e-9 * y.abs().max(1e-3),
+                    "{dec:?}: parameter {i}: {x} vs {y}"
+                );
+            }
+        }
+        // The inferred graph (evaluation) is the same for every item sharing the input.
+        let probs = model.infer_graph(&inp).unwrap();
+        let e = num_edges(3) * 2;
+        assert_eq!(probs.probs[..e], probs.probs[e..2 * e]);
+        assert_ne!(probs.probs[..e], probs.probs[2 * e..3 * e]);
+    }
+}
+
+#[test]
+fn unequal_sharing_is_grouped_for_evaluation_only() {
+    let cfg = NriConfig {
+        dropout: 0.0,
+        ..tiny(DecoderKind::Mlp, Supervision::Unsupervised, 2, false)
+    };
+    let model = Nri::new(
+        cfg,
+        NriDims {
+            state_dims: 2,
+            action_dims: 1,
+            encoder_frames: 3,
+        },
+    )
+    .unwrap();
+    let (mut inp, target) = input(3, 3, 2, 2, 2, 1, Some(3), 4);
+    share_encoder(&mut inp, 0, 1);
+    let grouped = smg_gnn::testing::prepare(&model, &inp, &target);
+    assert_eq!(smg_gnn::testing::encoder_groups(&grouped), Some((2, false)));
+    // Training encodes every item (the batch statistics would change otherwise): bit-identical.
+    let p = model.store.cast::<f64>();
+    let mut each = smg_gnn::testing::prepare(&model, &inp, &target);
+    smg_gnn::testing::drop_encoder_groups(&mut each);
+    assert_eq!(
+        loss_and_grads(&model, &p, &grouped),
+        loss_and_grads(&model, &p, &each)
+    );
+    // Evaluation: the first two items get one graph; each item's graph is what it gets alone.
+    let probs = model.infer_graph(&inp).unwrap();
+    let e = num_edges(3) * 2;
+    let (alone, _) = input(3, 3, 2, 2, 2, 1, Some(3), 4);
+    let single = model.infer_graph(&alone).unwrap();
+    assert_eq!(probs.probs[..e], probs.probs[e..2 * e]);
+    for (x, y) in probs.probs[2 * e..].iter().zip(&single.probs[2 * e..]) {
+        assert!((x - y).abs() < 1e-6, "{x} vs {y}");
+    }
+    // No two items alike: no groups.
+    let distinct = smg_gnn::testing::prepare(&model, &alone, &target);
+    assert_eq!(smg_gnn::testing::encoder_groups(&distinct), None);
+}

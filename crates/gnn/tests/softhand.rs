@@ -39,6 +39,7 @@ fn supervised_encoder_recovers_the_chain_graph_on_testset0() {
         first_start: 49,
         stride: 0,
         max_windows_per_sample: None,
+        group_by_sample: false,
         train: TrainConfig {
             epochs: 25,
             batch_size: 16,
