@@ -736,23 +736,25 @@ fn loss_and_grads(
     (s.tape.scalar(l), grads)
 }
 
+/// A tiny unsupervised model without dropout (with dropout, every item keeps its own
+/// encoding and masks in training).
+fn unsupervised_without_dropout(dec: DecoderKind) -> Nri {
+    let cfg = NriConfig {
+        dropout: 0.0,
+        ..tiny(dec, Supervision::Unsupervised, 2, false)
+    };
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 1,
+        encoder_frames: 3,
+    };
+    Nri::new(cfg, dims).unwrap()
+}
+
 #[test]
 fn windows_sharing_encoder_frames_are_encoded_once_with_the_same_loss_and_gradients() {
     for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
-        // Without dropout (with it, every item keeps its own encoding and masks).
-        let cfg = NriConfig {
-            dropout: 0.0,
-            ..tiny(dec, Supervision::Unsupervised, 2, false)
-        };
-        let model = Nri::new(
-            cfg,
-            NriDims {
-                state_dims: 2,
-                action_dims: 1,
-                encoder_frames: 3,
-            },
-        )
-        .unwrap();
+        let model = unsupervised_without_dropout(dec);
         let p = model.store.cast::<f64>();
         // Items 0, 1 share one encoder input and 2, 3 another (each occurs twice).
         let (mut inp, target) = input(4, 3, 2, 2, 2, 1, Some(3), 9);
@@ -787,19 +789,7 @@ fn windows_sharing_encoder_frames_are_encoded_once_with_the_same_loss_and_gradie
 
 #[test]
 fn unequal_sharing_is_grouped_for_evaluation_only() {
-    let cfg = NriConfig {
-        dropout: 0.0,
-        ..tiny(DecoderKind::Mlp, Supervision::Unsupervised, 2, false)
-    };
-    let model = Nri::new(
-        cfg,
-        NriDims {
-            state_dims: 2,
-            action_dims: 1,
-            encoder_frames: 3,
-        },
-    )
-    .unwrap();
+    let model = unsupervised_without_dropout(DecoderKind::Mlp);
     let (mut inp, target) = input(3, 3, 2, 2, 2, 1, Some(3), 4);
     share_encoder(&mut inp, 0, 1);
     let grouped = smg_gnn::testing::prepare(&model, &inp, &target);
