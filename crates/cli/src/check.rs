@@ -88,7 +88,7 @@ impl SpringsArgs {
             required_accuracy: self.require.unwrap_or(d.required_accuracy),
             checkpoint: self.checkpoint.clone().or(d.checkpoint),
             batch_size: if self.group_by_sample {
-                d.batch_size / 4
+                d.batch_size / smg_gnn::springs::WINDOWS_PER_TRAJECTORY
             } else {
                 d.batch_size
             },

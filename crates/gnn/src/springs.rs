@@ -107,6 +107,10 @@ pub struct SpringsReport {
     pub seconds: f64,
 }
 
+/// Decoder windows per trajectory in the check: 10 predicted frames from each of frames 0, 10,
+/// 20 and 30 of the 49 (one context frame each).
+pub const WINDOWS_PER_TRAJECTORY: usize = 4;
+
 /// The NRI training configuration of the check.
 pub fn springs_train_config(c: &SpringsCheck) -> NriTrainConfig {
     NriTrainConfig {

@@ -815,3 +815,20 @@ fn unequal_sharing_is_grouped_for_evaluation_only() {
     let distinct = smg_gnn::testing::prepare(&model, &alone, &target);
     assert_eq!(smg_gnn::testing::encoder_groups(&distinct), None);
 }
+
+#[test]
+fn springs_windows_per_trajectory_matches_the_window_spec() {
+    let c = smg_gnn::springs::SpringsCheck::default();
+    let cfg = smg_gnn::springs::springs_train_config(&c);
+    let set = smg_data::generate_springs(
+        &smg_data::SpringsConfig::default(),
+        smg_data::SpringsSplit::Train,
+        1,
+        5000, // simulation steps: 49 recorded frames, as the check
+        1,
+        None,
+    )
+    .unwrap();
+    let windows = cfg.window_spec().windows(&set).unwrap();
+    assert_eq!(windows.len(), smg_gnn::springs::WINDOWS_PER_TRAJECTORY);
+}
