@@ -8,6 +8,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 use std::collections::BTreeMap;
+use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 use std::time::Instant;
@@ -52,6 +53,10 @@ enum Cmd {
         /// Do not draw progress bars.
         #[arg(long)]
         no_progress: bool,
+        /// Cells trained at the same time, one thread each (default: one per core, at most 8). The
+        /// results are the same for every value.
+        #[arg(long)]
+        jobs: Option<NonZeroUsize>,
     },
     /// Print the code versions that are part of every cell's key (one per crate, plus the
     /// build) — what a change must touch to make `experiments` retrain.
@@ -70,6 +75,9 @@ enum Cmd {
         /// The fixture file.
         #[arg(long, default_value = "fixtures/regression/metrics.json")]
         fixture: PathBuf,
+        /// Cells trained at the same time (default: one per core, at most 8; same results).
+        #[arg(long)]
+        jobs: Option<NonZeroUsize>,
     },
 }
 
@@ -148,14 +156,15 @@ fn revision(root: &Path) -> String {
 /// committed blobs of the files that can change a cell's numbers, plus a hash of their
 /// uncommitted changes if any. Only `src/` and `Cargo.toml` count (tests, benches, examples
 /// and docs cannot change a result), and in smg-experiments the modules that only present
-/// results (report, figures, the regression comparison) are left out — so editing the report
-/// does not retrain every cell. `build` covers `Cargo.lock` and the code-generation flags.
+/// results (report, figures, the regression comparison) or schedule cells onto threads are
+/// left out — so editing the report does not retrain every cell. `build` covers `Cargo.lock` and the code-generation flags.
 fn code_versions(root: &Path) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
     let presentation = [
         "crates/experiments/src/report.rs",
         "crates/experiments/src/figures.rs",
         "crates/experiments/src/regress.rs",
+        "crates/experiments/src/schedule.rs",
     ];
     for c in [
         "autodiff",
@@ -265,13 +274,15 @@ fn main() -> ExitCode {
             only,
             out,
             no_progress,
-        } => experiments(&profile, seeds, &only, &out, !no_progress),
+            jobs,
+        } => experiments(&profile, seeds, &only, &out, !no_progress, jobs),
         Cmd::Regress {
             bless,
             profile,
             out,
             fixture,
-        } => regress_cmd(&profile, bless, &out, &fixture),
+            jobs,
+        } => regress_cmd(&profile, bless, &out, &fixture, jobs),
         Cmd::CodeVersions => {
             for (k, v) in code_versions(&workspace_root()) {
                 println!("{k:12} {v}");
@@ -297,6 +308,7 @@ fn experiments(
     only: &[String],
     out: &Path,
     progress: bool,
+    jobs: Option<NonZeroUsize>,
 ) -> anyhow::Result<()> {
     let root = workspace_root();
     let (p, path) = load_profile(&root, profile)?;
@@ -318,6 +330,7 @@ fn experiments(
         revision: revision(&root),
         code: code_versions(&root),
         progress,
+        jobs,
     };
     let (res, _) = run(&p, &path, &opts)?;
     if res.work.failed > 0 {
@@ -326,7 +339,13 @@ fn experiments(
     Ok(())
 }
 
-fn regress_cmd(profile: &str, bless: bool, out: &Path, fixture: &Path) -> anyhow::Result<()> {
+fn regress_cmd(
+    profile: &str,
+    bless: bool,
+    out: &Path,
+    fixture: &Path,
+    jobs: Option<NonZeroUsize>,
+) -> anyhow::Result<()> {
     let root = workspace_root();
     let (p, path) = load_profile(&root, profile)?;
     let opts = RunOptions {
@@ -336,6 +355,7 @@ fn regress_cmd(profile: &str, bless: bool, out: &Path, fixture: &Path) -> anyhow
         revision: revision(&root),
         code: code_versions(&root),
         progress: false,
+        jobs,
     };
     let (res, _) = run(&p, &path, &opts)?;
     if res.work.failed > 0 {

@@ -8,6 +8,7 @@
 //! - [`registry`]: the model registry — one adapter per family behind [`registry::TrainedModel`];
 //! - [`experiments`]: the five experiments as model rows;
 //! - [`runner`]: resumable cells keyed by a hash of their full configuration, progress bars;
+//! - [`schedule`]: several cells trained at once on a pool of threads (results unchanged);
 //! - [`eval`]: the one evaluation path (per-step MSE, `MSE_k`, `MSE_dist`, edge accuracy/F1);
 //! - [`report`] and [`figures`]: `report.md`, CSV/JSON tables, SVG figures;
 //! - [`regress`]: the CI regression check against a committed fixture.
@@ -69,6 +70,7 @@ pub mod registry;
 pub mod regress;
 pub mod report;
 pub mod runner;
+pub mod schedule;
 pub mod standalone;
 pub mod store;
 pub mod synthetic;

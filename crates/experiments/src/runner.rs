@@ -18,7 +18,9 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::IsTerminal;
+use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
+use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -31,7 +33,7 @@ use crate::eval::{self, EvalMetrics};
 use crate::experiments::{ALL_EXPERIMENTS, Experiment};
 use crate::profile::{FamilySettings, Profile};
 use crate::registry::{self, FitRequest, FitSummary, ModelSpec};
-use crate::store;
+use crate::{schedule, store};
 
 /// Version of the cell layout; part of every key.
 pub const CELL_SCHEMA: u32 = 1;
@@ -52,6 +54,10 @@ pub struct RunOptions {
     pub code: BTreeMap<String, String>,
     /// Draw progress bars (only on a terminal).
     pub progress: bool,
+    /// Cells trained at the same time, each on one thread (`None`: one per core, at most 8;
+    /// see [`crate::schedule`]). Results do not depend on it, only the wall time and the
+    /// order of the summary lines.
+    pub jobs: Option<NonZeroUsize>,
 }
 
 /// What happened to a cell.
@@ -110,6 +116,17 @@ pub struct Work {
     pub not_run: usize,
     /// Cells that failed.
     pub failed: usize,
+}
+
+impl Work {
+    fn add(&mut self, other: &Work) {
+        self.trained += other.trained;
+        self.loaded += other.loaded;
+        self.evaluated += other.evaluated;
+        self.reused += other.reused;
+        self.not_run += other.not_run;
+        self.failed += other.failed;
+    }
 }
 
 /// The outcome of a run.
@@ -316,19 +333,34 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         runnable as u64,
         "cells {bar:30.green} {pos}/{len} [{elapsed_precise}] {msg}",
     );
-    let mut work = Work::default();
     let eval_spec = eval_windows(&profile);
-    let mut done = 0usize;
-    for cell in &mut cells {
+    // The run's work counts and the number of finished cells, updated as cells finish.
+    let progress = Mutex::new((Work::default(), 0usize));
+    let (profile_ref, eval_ref, ui_ref) = (&profile, &eval_spec, &ui);
+    let run_one = |cell: &mut CellResult| {
+        let mut work = Work::default();
         if let Err(reason) = registry::available(cell.spec.kind) {
             cell.status = CellStatus::NotRun { reason };
             work.not_run += 1;
-            continue;
+            progress
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .0
+                .add(&work);
+            return;
         }
         overall.set_message(format!("{} seed {}", cell.spec.label(), cell.seed_index));
-        let sets = sets_of(&profile, cell);
+        let sets = sets_of(profile_ref, cell);
         match run_cell(
-            &profile, data, cell, &sets, &eval_spec, &root, &opts.code, &ui, &mut work,
+            profile_ref,
+            data,
+            cell,
+            &sets,
+            eval_ref,
+            &root,
+            &opts.code,
+            ui_ref,
+            &mut work,
         ) {
             Ok(()) => cell.status = CellStatus::Done,
             Err(e) => {
@@ -338,10 +370,22 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
                 work.failed += 1;
             }
         }
-        done += 1;
+        let mut p = progress.lock().unwrap_or_else(PoisonError::into_inner);
+        p.0.add(&work);
+        p.1 += 1;
         overall.inc(1);
-        ui.line(&summary_line(cell, done, runnable));
-    }
+        ui_ref.line(&summary_line(cell, p.1, runnable));
+    };
+    schedule::for_each_by_priority(
+        &mut cells,
+        schedule::workers(opts.jobs),
+        |c| schedule::cost_rank(&c.spec),
+        run_one,
+    );
+    let work = progress
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner)
+        .0;
     overall.finish_and_clear();
     let truth_graph = data
         .tests

@@ -189,17 +189,46 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
 }
 
 #[test]
-fn runs_are_deterministic_and_only_selects_experiments() {
+fn runs_are_deterministic_whatever_the_jobs_and_only_selects_experiments() {
     let p = profile(20);
     let d = data(&p);
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let ra = runner::run_with_data(&p, &d, &opts(a.path())).unwrap();
-    let rb = runner::run_with_data(&p, &d, &opts(b.path())).unwrap();
+    let one = |out: &Path, jobs: usize| RunOptions {
+        jobs: std::num::NonZeroUsize::new(jobs),
+        ..opts(out)
+    };
+    // One cell at a time against three at once: the same numbers bit for bit, in every cell
+    // and in every stored evaluation record.
+    let ra = runner::run_with_data(&p, &d, &one(a.path(), 1)).unwrap();
+    let rb = runner::run_with_data(&p, &d, &one(b.path(), 3)).unwrap();
     let (ma, mb) = (regress::collect(&ra), regress::collect(&rb));
     assert!(!ma.is_empty());
     for (k, v) in &ma {
         assert_eq!(v.to_bits(), mb[k].to_bits(), "{k}");
     }
+    assert_eq!(ra.cells.len(), rb.cells.len());
+    for (ca, cb) in ra.cells.iter().zip(&rb.cells) {
+        assert_eq!(
+            (&ca.spec, &ca.key, &ca.status),
+            (&cb.spec, &cb.key, &cb.status)
+        );
+        assert_eq!(ca.evals, cb.evals, "{:?}", ca.spec);
+        let dir = |root: &Path, c: &runner::CellResult| {
+            root.join("unit/cells")
+                .join(c.spec.slug())
+                .join(format!("seed{}-{}", c.seed_index, c.key))
+        };
+        for set in ca.evals.keys() {
+            let file = format!("eval-{set}.json");
+            assert_eq!(
+                std::fs::read(dir(a.path(), ca).join(&file)).unwrap(),
+                std::fs::read(dir(b.path(), cb).join(&file)).unwrap(),
+                "{:?} {file}",
+                ca.spec
+            );
+        }
+    }
+    assert_eq!(ra.work, rb.work);
     let mut o = opts(a.path());
     o.only = vec![smg_experiments::experiments::Experiment::Connectivity];
     let only = runner::run_with_data(&p, &d, &o).unwrap();

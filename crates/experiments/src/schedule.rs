@@ -1,0 +1,186 @@
+//! Running independent cells at the same time.
+//!
+//! Every training and evaluation of a cell is sequential and seeded by the cell alone, so a
+//! cell's numbers do not depend on which thread runs it, when, or what runs beside it; a
+//! fixed pool of worker threads can therefore train several cells at once (on a 2-core
+//! machine two single-threaded trainings take about the wall time of one). This module only
+//! decides the order and the thread: it is left out of the cells' code-version keys
+//! (`cargo xtask code-versions`), and `tests/runner.rs` checks that one and two workers give
+//! bit-identical results.
+//!
+//! ```
+//! use smg_experiments::schedule::for_each_by_priority;
+//!
+//! let mut items = vec![1u64, 5, 3, 4];
+//! // Largest first on two threads; each item is visited exactly once.
+//! for_each_by_priority(&mut items, 2, |&x| x, |x| *x *= 10);
+//! assert_eq!(items, [10, 50, 30, 40]);
+//! ```
+
+use std::cmp::Reverse;
+use std::num::NonZeroUsize;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
+
+use crate::registry::{ModelKind, ModelSpec};
+
+/// At most this many workers by default: a paper-size cell holds up to ≈ 2 GiB while it
+/// trains, so one per core on a many-core machine could exhaust its memory. `--jobs` sets
+/// any count.
+pub const DEFAULT_MAX_WORKERS: usize = 8;
+
+/// The number of worker threads for a requested job count: `jobs`, or one per available core
+/// (at most [`DEFAULT_MAX_WORKERS`]) when `None`; 1 if the core count cannot be read.
+pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
+    match jobs {
+        Some(n) => n.get(),
+        None => {
+            std::thread::available_parallelism().map_or(1, |n| n.get().min(DEFAULT_MAX_WORKERS))
+        }
+    }
+}
+
+/// Calls `f` exactly once on every element of `items`, on `workers` threads (the calling
+/// thread alone when `workers ≤ 1`). Elements are started in order of decreasing
+/// `priority` (ties in slice order), each thread taking the next unstarted one when it
+/// finishes its last — "longest first" when the priority estimates the cost, which keeps one
+/// long element from starting last and running alone.
+///
+/// A panic in `f` propagates to the caller once the other threads have finished their
+/// current element.
+pub fn for_each_by_priority<T, P, F>(items: &mut [T], workers: usize, priority: P, f: F)
+where
+    T: Send,
+    P: Fn(&T) -> u64,
+    F: Fn(&mut T) + Sync,
+{
+    let mut order: Vec<usize> = (0..items.len()).collect();
+    order.sort_by_key(|&i| Reverse(priority(&items[i])));
+    if workers <= 1 || items.len() <= 1 {
+        for i in order {
+            f(&mut items[i]);
+        }
+        return;
+    }
+    let slots: Vec<Mutex<&mut T>> = items.iter_mut().map(Mutex::new).collect();
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..workers.min(slots.len()) {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&i) = order.get(k) else { break };
+                    // Each slot is taken by exactly one thread; the lock only proves it.
+                    let mut item = slots[i].lock().unwrap_or_else(PoisonError::into_inner);
+                    f(&mut item);
+                }
+            });
+        }
+    });
+}
+
+/// A rough rank of a cell's training cost, for [`for_each_by_priority`]: at the thesis'
+/// sizes the LSTM baseline (two 256-wide layers per node over 50 + ps frames) and the NRI
+/// models take hours, the feed-forward baselines minutes, the reference nothing; longer
+/// prediction steps and a wider encoder cost more. Only the start order depends on it.
+pub fn cost_rank(spec: &ModelSpec) -> u64 {
+    let family = match spec.kind {
+        ModelKind::HoldLast => 0,
+        ModelKind::Linear => 1,
+        ModelKind::Mlp => 2,
+        ModelKind::NriMlp => 3,
+        ModelKind::NriRnn => 4,
+        ModelKind::Lstm => 5,
+    };
+    let encoder = spec.encoder_hidden.unwrap_or(0) as u64;
+    family * 1_000_000 + encoder * 1_000 + spec.prediction_steps as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicU32;
+
+    #[test]
+    fn every_item_runs_once_whatever_the_worker_count() {
+        for workers in [0, 1, 2, 3, 8] {
+            let mut items: Vec<(u64, u32)> = (0..17).map(|i| ((i * 7 % 5) as u64, 0)).collect();
+            let calls = AtomicU32::new(0);
+            for_each_by_priority(
+                &mut items,
+                workers,
+                |x| x.0,
+                |x| {
+                    x.1 += 1;
+                    calls.fetch_add(1, Ordering::Relaxed);
+                },
+            );
+            assert!(
+                items.iter().all(|x| x.1 == 1),
+                "{workers} workers: {items:?}"
+            );
+            assert_eq!(calls.load(Ordering::Relaxed), 17);
+        }
+    }
+
+    #[test]
+    fn one_worker_starts_by_decreasing_priority_ties_in_slice_order() {
+        let mut items: Vec<(u64, usize)> = vec![(1, 0), (3, 1), (1, 2), (2, 3), (3, 4)];
+        let seen = Mutex::new(Vec::new());
+        for_each_by_priority(&mut items, 1, |x| x.0, |x| seen.lock().unwrap().push(x.1));
+        assert_eq!(seen.into_inner().unwrap(), [1, 4, 3, 0, 2]);
+    }
+
+    #[test]
+    fn two_workers_run_at_the_same_time() {
+        // Each of the first two items waits until both have started: with one thread at a
+        // time this would never finish, so the test would hang and time out, not pass.
+        let started = AtomicU32::new(0);
+        let mut items = [0u8; 2];
+        for_each_by_priority(
+            &mut items,
+            2,
+            |_| 0,
+            |_| {
+                started.fetch_add(1, Ordering::SeqCst);
+                let t0 = std::time::Instant::now();
+                while started.load(Ordering::SeqCst) < 2 {
+                    assert!(
+                        t0.elapsed() < std::time::Duration::from_secs(30),
+                        "the second worker never started"
+                    );
+                    std::thread::yield_now();
+                }
+            },
+        );
+        assert_eq!(started.load(Ordering::SeqCst), 2);
+    }
+
+    #[test]
+    fn workers_take_the_request_or_the_cores_up_to_the_cap() {
+        assert_eq!(workers(NonZeroUsize::new(3)), 3);
+        assert_eq!(workers(NonZeroUsize::new(64)), 64);
+        let cores = std::thread::available_parallelism().map_or(1, NonZeroUsize::get);
+        assert_eq!(workers(None), cores.min(DEFAULT_MAX_WORKERS));
+    }
+
+    #[test]
+    fn cost_rank_puts_long_trainings_first() {
+        let spec = |kind, ps, enc| ModelSpec {
+            kind,
+            supervised: false,
+            edge_types: 2,
+            prediction_steps: ps,
+            encoder_hidden: enc,
+            patience: None,
+        };
+        let lstm = cost_rank(&spec(ModelKind::Lstm, 10, None));
+        let rnn25 = cost_rank(&spec(ModelKind::NriRnn, 25, None));
+        let rnn10 = cost_rank(&spec(ModelKind::NriRnn, 10, None));
+        let rnn_wide = cost_rank(&spec(ModelKind::NriRnn, 10, Some(400)));
+        let mlp = cost_rank(&spec(ModelKind::Mlp, 10, None));
+        let hold = cost_rank(&spec(ModelKind::HoldLast, 0, None));
+        assert!(lstm > rnn_wide && rnn_wide > rnn25 && rnn25 > rnn10);
+        assert!(rnn10 > mlp && mlp > hold);
+    }
+}
