@@ -3,10 +3,11 @@
 //! Every training and evaluation of a cell is sequential and seeded by the cell alone, so a
 //! cell's numbers do not depend on which thread runs it, when, or what runs beside it; a
 //! fixed pool of worker threads can therefore train several cells at once (on a 2-core
-//! machine two single-threaded trainings take about the wall time of one). This module only
-//! decides the order and the thread: it is left out of the cells' code-version keys
-//! (`cargo xtask code-versions`), and `tests/runner.rs` checks that one and two workers give
-//! bit-identical results.
+//! machine two single-threaded trainings take about the wall time of one), and threads
+//! that run out of cells can speed up the matrix products of those still running. This
+//! module only decides the order and the threads: it is left out of the cells' code-version
+//! keys (`cargo xtask code-versions`), and `tests/runner.rs` checks that one and three
+//! workers give bit-identical results.
 //!
 //! ```
 //! use smg_experiments::schedule::for_each_by_priority;
@@ -21,6 +22,8 @@ use std::cmp::Reverse;
 use std::num::NonZeroUsize;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
+
+use smg_autodiff::{Parallelism, parallelism, set_parallelism};
 
 use crate::registry::{ModelKind, ModelSpec};
 
@@ -46,6 +49,13 @@ pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
 /// finishes its last — "longest first" when the priority estimates the cost, which keeps one
 /// long element from starting last and running alone.
 ///
+/// Threads left without an element lend themselves to the others' matrix products: while
+/// `busy` of the `workers` threads still run, products are split over `workers / busy`
+/// threads ([`smg_autodiff::set_parallelism`], process-wide; products give bit-identical
+/// results whatever their thread count, tested in smg-autodiff's `tests/threads.rs`). This
+/// happens only if products were sequential when called, and the setting is restored at the
+/// end.
+///
 /// A panic in `f` propagates to the caller once the other threads have finished their
 /// current element.
 pub fn for_each_by_priority<T, P, F>(items: &mut [T], workers: usize, priority: P, f: F)
@@ -56,27 +66,49 @@ where
 {
     let mut order: Vec<usize> = (0..items.len()).collect();
     order.sort_by_key(|&i| Reverse(priority(&items[i])));
-    if workers <= 1 || items.len() <= 1 {
+    if workers <= 1 || items.is_empty() {
         for i in order {
             f(&mut items[i]);
         }
         return;
     }
-    let slots: Vec<Mutex<&mut T>> = items.iter_mut().map(Mutex::new).collect();
-    let next = AtomicUsize::new(0);
-    std::thread::scope(|scope| {
-        for _ in 0..workers.min(slots.len()) {
-            scope.spawn(|| {
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&i) = order.get(k) else { break };
-                    // Each slot is taken by exactly one thread; the lock only proves it.
-                    let mut item = slots[i].lock().unwrap_or_else(PoisonError::into_inner);
-                    f(&mut item);
-                }
+    let before = parallelism();
+    let lend = |busy: usize| {
+        if before == Parallelism::Sequential && busy > 0 {
+            set_parallelism(match NonZeroUsize::new(workers / busy) {
+                Some(n) if n.get() > 1 => Parallelism::Rayon(n),
+                _ => Parallelism::Sequential,
             });
         }
-    });
+    };
+    let spawned = workers.min(items.len());
+    lend(spawned);
+    if spawned == 1 {
+        for i in order {
+            f(&mut items[i]);
+        }
+    } else {
+        let slots: Vec<Mutex<&mut T>> = items.iter_mut().map(Mutex::new).collect();
+        let next = AtomicUsize::new(0);
+        let busy = Mutex::new(spawned);
+        std::thread::scope(|scope| {
+            for _ in 0..spawned {
+                scope.spawn(|| {
+                    loop {
+                        let k = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(&i) = order.get(k) else { break };
+                        // Each slot is taken by exactly one thread; the lock only proves it.
+                        let mut item = slots[i].lock().unwrap_or_else(PoisonError::into_inner);
+                        f(&mut item);
+                    }
+                    let mut b = busy.lock().unwrap_or_else(PoisonError::into_inner);
+                    *b -= 1;
+                    lend(*b);
+                });
+            }
+        });
+    }
+    set_parallelism(before);
 }
 
 /// A rough rank of a cell's training cost, for [`for_each_by_priority`]: at the thesis'
