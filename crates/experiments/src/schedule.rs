@@ -111,21 +111,17 @@ where
     set_parallelism(before);
 }
 
-/// A rough rank of a cell's training cost, for [`for_each_by_priority`]: at the thesis'
-/// sizes the LSTM baseline (two 256-wide layers per node over 50 + ps frames) and the NRI
-/// models take hours, the feed-forward baselines minutes, the reference nothing; longer
-/// prediction steps and a wider encoder cost more. Only the start order depends on it.
+/// The start priority of a cell for [`for_each_by_priority`] (higher starts earlier): the
+/// LSTM baseline first, every other cell in plan order (ties keep it).
+///
+/// At the thesis' sizes a paper seed takes days on two cores, so a run spans many sessions;
+/// starting cells in plan order fills the report's tables in order (Table 6.1's models
+/// first) instead of leaving every table half done. The LSTM (two 256-wide layers per node
+/// over all 50 + ps frames) is the slowest training per epoch, so it starts at once rather
+/// than fourth; a long cell that would otherwise start last is the scheduler's tail, which
+/// the idle threads shorten by splitting its products. Only the start order depends on it.
 pub fn cost_rank(spec: &ModelSpec) -> u64 {
-    let family = match spec.kind {
-        ModelKind::HoldLast => 0,
-        ModelKind::Linear => 1,
-        ModelKind::Mlp => 2,
-        ModelKind::NriMlp => 3,
-        ModelKind::NriRnn => 4,
-        ModelKind::Lstm => 5,
-    };
-    let encoder = spec.encoder_hidden.unwrap_or(0) as u64;
-    family * 1_000_000 + encoder * 1_000 + spec.prediction_steps as u64
+    u64::from(spec.kind == ModelKind::Lstm)
 }
 
 #[cfg(test)]
@@ -197,22 +193,35 @@ mod tests {
     }
 
     #[test]
-    fn cost_rank_puts_long_trainings_first() {
-        let spec = |kind, ps, enc| ModelSpec {
+    fn the_lstm_starts_first_and_the_rest_keeps_plan_order() {
+        let spec = |kind, ps| ModelSpec {
             kind,
             supervised: false,
             edge_types: 2,
             prediction_steps: ps,
-            encoder_hidden: enc,
+            encoder_hidden: None,
             patience: None,
         };
-        let lstm = cost_rank(&spec(ModelKind::Lstm, 10, None));
-        let rnn25 = cost_rank(&spec(ModelKind::NriRnn, 25, None));
-        let rnn10 = cost_rank(&spec(ModelKind::NriRnn, 10, None));
-        let rnn_wide = cost_rank(&spec(ModelKind::NriRnn, 10, Some(400)));
-        let mlp = cost_rank(&spec(ModelKind::Mlp, 10, None));
-        let hold = cost_rank(&spec(ModelKind::HoldLast, 0, None));
-        assert!(lstm > rnn_wide && rnn_wide > rnn25 && rnn25 > rnn10);
-        assert!(rnn10 > mlp && mlp > hold);
+        let mut cells = vec![
+            spec(ModelKind::HoldLast, 0),
+            spec(ModelKind::Linear, 10),
+            spec(ModelKind::Lstm, 10),
+            spec(ModelKind::NriRnn, 10),
+            spec(ModelKind::NriRnn, 25),
+        ];
+        let seen = Mutex::new(Vec::new());
+        for_each_by_priority(&mut cells, 1, cost_rank, |c| {
+            seen.lock().unwrap().push((c.kind, c.prediction_steps))
+        });
+        assert_eq!(
+            seen.into_inner().unwrap(),
+            [
+                (ModelKind::Lstm, 10),
+                (ModelKind::HoldLast, 0),
+                (ModelKind::Linear, 10),
+                (ModelKind::NriRnn, 10),
+                (ModelKind::NriRnn, 25),
+            ]
+        );
     }
 }
