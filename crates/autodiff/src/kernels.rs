@@ -271,6 +271,10 @@ pub(crate) fn matmul<T: Scalar>(
             );
         }
     }
+    // faer splits the inner dimension of a matrix–vector product over threads, which makes
+    // its rounding depend on the thread count; vectors are cheap, so they stay on one thread
+    // (`tests/threads.rs`).
+    let par = if m == 1 || n == 1 { Par::Seq } else { par };
     faer::linalg::matmul::matmul(dst, accum, a, b, alpha, par);
 }
 

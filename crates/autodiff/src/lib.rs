@@ -74,7 +74,8 @@ pub use tape::{Tape, TapeMemory, Var};
 pub enum Parallelism {
     /// One thread per product (the default): deterministic and fastest below ≈ 256³ of work.
     Sequential,
-    /// Split each product over this many rayon threads.
+    /// Split each product over this many rayon threads (bit-identical to `Sequential`:
+    /// matrix–vector products stay on one thread; `tests/threads.rs`).
     Rayon(NonZeroUsize),
 }
 

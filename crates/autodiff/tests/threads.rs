@@ -1,10 +1,11 @@
-//! Matrix products give bit-identical results whatever their parallelism. Its own test
-//! binary: the parallelism setting is process-wide.
+//! Matrix products give bit-identical results whatever their parallelism
+//! ([`set_parallelism`]). Its own test binary: the parallelism setting is process-wide.
 //!
-//! The experiment runner relies on this when it lets a cell's products use idle cores; the
-//! shapes cover the training steps at the thesis' sizes (LSTM gates, the NRI message
-//! layers and their weight gradients, whose inner dimension is the batch's edge count) and
-//! awkward sizes around faer's blocking.
+//! The shapes cover the training steps at the thesis' sizes (LSTM gates, the NRI message
+//! layers and their weight gradients, whose inner dimension is the batch's edge count),
+//! awkward sizes around faer's blocking, and matrix–vector products (the RNN decoder's
+//! first step from the zero state), for which faer itself would split the inner dimension
+//! over threads and change the rounding.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -76,6 +77,10 @@ fn products_and_their_gradients_do_not_depend_on_the_thread_count() {
         (4, 256, 4224),   // thin (own dot-product path)
         (37, 513, 129),   // off every block size
         (300, 64, 2000),
+        (256, 256, 1), // matrix–vector: faer splits the inner dimension over threads
+        (256, 640, 1),
+        (1, 640, 256),
+        (1024, 1024, 1),
     ];
     for (i, &(m, k, n)) in shapes.iter().enumerate() {
         let seq = products(Parallelism::Sequential, m, k, n, i as u64);

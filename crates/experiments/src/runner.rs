@@ -349,7 +349,11 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
                 .add(&work);
             return;
         }
-        overall.set_message(format!("{} seed {}", cell.spec.label(), cell.seed_index));
+        overall.set_message(format!(
+            "last started: {} seed {}",
+            cell.spec.label(),
+            cell.seed_index
+        ));
         let sets = sets_of(profile_ref, cell);
         match run_cell(
             profile_ref,

@@ -3,11 +3,14 @@
 //! Every training and evaluation of a cell is sequential and seeded by the cell alone, so a
 //! cell's numbers do not depend on which thread runs it, when, or what runs beside it; a
 //! fixed pool of worker threads can therefore train several cells at once (on a 2-core
-//! machine two single-threaded trainings take about the wall time of one), and threads
-//! that run out of cells can speed up the matrix products of those still running. This
-//! module only decides the order and the threads: it is left out of the cells' code-version
-//! keys (`cargo xtask code-versions`), and `tests/runner.rs` checks that one and three
-//! workers give bit-identical results.
+//! machine two single-threaded trainings take about the wall time of one). This module only
+//! decides the order and the thread: it is left out of the cells' code-version keys
+//! (`cargo xtask code-versions`), and `tests/runner.rs` checks that one and three workers
+//! give bit-identical results.
+//!
+//! Idle workers do not lend themselves to the remaining cells' matrix products: faer splits
+//! the inner dimension of large matrix–vector products over threads, so a product's last
+//! bits would depend on when a cell's neighbours finished.
 //!
 //! ```
 //! use smg_experiments::schedule::for_each_by_priority;
@@ -20,10 +23,8 @@
 
 use std::cmp::Reverse;
 use std::num::NonZeroUsize;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
-
-use smg_autodiff::{Parallelism, parallelism, set_parallelism};
 
 use crate::registry::{ModelKind, ModelSpec};
 
@@ -46,18 +47,10 @@ pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
 /// Calls `f` exactly once on every element of `items`, on `workers` threads (the calling
 /// thread alone when `workers ≤ 1`). Elements are started in order of decreasing
 /// `priority` (ties in slice order), each thread taking the next unstarted one when it
-/// finishes its last — "longest first" when the priority estimates the cost, which keeps one
-/// long element from starting last and running alone.
+/// finishes its last.
 ///
-/// Threads left without an element lend themselves to the others' matrix products: while
-/// `busy` of the `workers` threads still run, products are split over `workers / busy`
-/// threads ([`smg_autodiff::set_parallelism`], process-wide; products give bit-identical
-/// results whatever their thread count, tested in smg-autodiff's `tests/threads.rs`). This
-/// happens only if products were sequential when called, and the setting is restored at the
-/// end.
-///
-/// A panic in `f` propagates to the caller once the other threads have finished their
-/// current element.
+/// A panic in `f` propagates to the caller: once it unwinds, the other threads finish their
+/// current element and start no new one.
 pub fn for_each_by_priority<T, P, F>(items: &mut [T], workers: usize, priority: P, f: F)
 where
     T: Send,
@@ -66,49 +59,42 @@ where
 {
     let mut order: Vec<usize> = (0..items.len()).collect();
     order.sort_by_key(|&i| Reverse(priority(&items[i])));
-    if workers <= 1 || items.is_empty() {
+    let spawned = workers.min(items.len());
+    if spawned <= 1 {
         for i in order {
             f(&mut items[i]);
         }
         return;
     }
-    let before = parallelism();
-    let lend = |busy: usize| {
-        if before == Parallelism::Sequential && busy > 0 {
-            set_parallelism(match NonZeroUsize::new(workers / busy) {
-                Some(n) if n.get() > 1 => Parallelism::Rayon(n),
-                _ => Parallelism::Sequential,
+    let slots: Vec<Mutex<&mut T>> = items.iter_mut().map(Mutex::new).collect();
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        for _ in 0..spawned {
+            scope.spawn(|| {
+                // Tells the other workers to stop if `f` panics on this one.
+                let _guard = StopOnPanic(&stop);
+                while !stop.load(Ordering::Relaxed) {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&i) = order.get(k) else { break };
+                    // Each slot is taken by exactly one thread; the lock only proves it.
+                    let mut item = slots[i].lock().unwrap_or_else(PoisonError::into_inner);
+                    f(&mut item);
+                }
             });
         }
-    };
-    let spawned = workers.min(items.len());
-    lend(spawned);
-    if spawned == 1 {
-        for i in order {
-            f(&mut items[i]);
+    });
+}
+
+/// Sets the flag when dropped during a panic.
+struct StopOnPanic<'a>(&'a AtomicBool);
+
+impl Drop for StopOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.store(true, Ordering::Relaxed);
         }
-    } else {
-        let slots: Vec<Mutex<&mut T>> = items.iter_mut().map(Mutex::new).collect();
-        let next = AtomicUsize::new(0);
-        let busy = Mutex::new(spawned);
-        std::thread::scope(|scope| {
-            for _ in 0..spawned {
-                scope.spawn(|| {
-                    loop {
-                        let k = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(&i) = order.get(k) else { break };
-                        // Each slot is taken by exactly one thread; the lock only proves it.
-                        let mut item = slots[i].lock().unwrap_or_else(PoisonError::into_inner);
-                        f(&mut item);
-                    }
-                    let mut b = busy.lock().unwrap_or_else(PoisonError::into_inner);
-                    *b -= 1;
-                    lend(*b);
-                });
-            }
-        });
     }
-    set_parallelism(before);
 }
 
 /// The start priority of a cell for [`for_each_by_priority`] (higher starts earlier): the
@@ -118,8 +104,7 @@ where
 /// starting cells in plan order fills the report's tables in order (Table 6.1's models
 /// first) instead of leaving every table half done. The LSTM (two 256-wide layers per node
 /// over all 50 + ps frames) is the slowest training per epoch, so it starts at once rather
-/// than fourth; a long cell that would otherwise start last is the scheduler's tail, which
-/// the idle threads shorten by splitting its products. Only the start order depends on it.
+/// than fourth. Only the start order depends on it.
 pub fn cost_rank(spec: &ModelSpec) -> u64 {
     u64::from(spec.kind == ModelKind::Lstm)
 }
@@ -182,6 +167,30 @@ mod tests {
             },
         );
         assert_eq!(started.load(Ordering::SeqCst), 2);
+    }
+
+    #[test]
+    fn a_panic_stops_the_other_workers_taking_new_items() {
+        // Item 0 panics at once; without the stop the other worker would run all 199 other
+        // items (4 s); with it, only those it starts while the panic is being reported.
+        let started = AtomicU32::new(0);
+        let mut items: Vec<u32> = (0..200).collect();
+        let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            for_each_by_priority(
+                &mut items,
+                2,
+                |_| 0,
+                |x| {
+                    started.fetch_add(1, Ordering::SeqCst);
+                    if *x == 0 {
+                        panic!("item 0 fails");
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                },
+            )
+        }));
+        assert!(res.is_err(), "the panic reaches the caller");
+        assert!(started.load(Ordering::SeqCst) < 200, "{started:?}");
     }
 
     #[test]
