@@ -3,6 +3,7 @@
 //! * `cargo xtask experiments [--profile quick|paper|tiny|FILE] [--seeds N] [--only NAME…]
 //!   [--out results/]` — regenerate the data, train and evaluate every model, write the report
 //!   to `<out>/<profile>/report.md`. Resumable: rerunning skips finished cells.
+//!   `--report-only` writes the report from the finished cells alone.
 //! * `cargo xtask regress [--bless]` — run the `tiny` profile and compare its metrics with
 //!   `fixtures/regression/metrics.json`; check the thesis' qualitative claims.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
@@ -57,6 +58,12 @@ enum Cmd {
         /// results are the same for every value.
         #[arg(long)]
         jobs: Option<NonZeroUsize>,
+        /// Train and evaluate nothing: write the report from the cells already finished under
+        /// --out (unfinished ones appear as not run). Reads only, so it is safe while another
+        /// run of the same checkout trains into the same directory — e.g. to look at a
+        /// `paper` run that takes days.
+        #[arg(long)]
+        report_only: bool,
     },
     /// Print the code versions that are part of every cell's key (one per crate, plus the
     /// build) — what a change must touch to make `experiments` retrain.
@@ -275,7 +282,16 @@ fn main() -> ExitCode {
             out,
             no_progress,
             jobs,
-        } => experiments(&profile, seeds, &only, &out, !no_progress, jobs),
+            report_only,
+        } => experiments(
+            &profile,
+            seeds,
+            &only,
+            &out,
+            !no_progress,
+            jobs,
+            report_only,
+        ),
         Cmd::Regress {
             bless,
             profile,
@@ -309,6 +325,7 @@ fn experiments(
     out: &Path,
     progress: bool,
     jobs: Option<NonZeroUsize>,
+    report_only: bool,
 ) -> anyhow::Result<()> {
     let root = workspace_root();
     let (p, path) = load_profile(&root, profile)?;
@@ -331,6 +348,7 @@ fn experiments(
         code: code_versions(&root),
         progress,
         jobs,
+        report_only,
     };
     let (res, _) = run(&p, &path, &opts)?;
     if res.work.failed > 0 {
@@ -356,6 +374,7 @@ fn regress_cmd(
         code: code_versions(&root),
         progress: false,
         jobs,
+        report_only: false,
     };
     let (res, _) = run(&p, &path, &opts)?;
     if res.work.failed > 0 {

@@ -6,8 +6,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-use faer::linalg::solvers::Solve;
-use faer::{Accum, Mat, Par, Side};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt;
+use faer::{Accum, Conj, Mat, Par};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -488,10 +489,9 @@ impl NormalEquations {
             for i in 0..self.n_in {
                 a[(i, i)] += ridge;
             }
-            let llt = a.llt(Side::Lower).map_err(|e| {
+            let sol = cholesky_solve_seq(&a, r).map_err(|e| {
                 format!("ridge {ridge}: normal equations not positive definite ({e:?})")
             })?;
-            let sol = llt.solve(r);
             for (k, &o) in outs.iter().enumerate() {
                 for i in 0..=self.n_in {
                     let v = sol[(i, k)];
@@ -504,4 +504,43 @@ impl NormalEquations {
         }
         Ok(w)
     }
+}
+
+/// Solves `a · x = r` for symmetric positive definite `a` (its lower triangle is read) by
+/// Cholesky on one thread: the same algorithm as `Mat::llt(Side::Lower).solve`, but with
+/// `Par::Seq` passed explicitly instead of faer's global parallelism, so the solution never
+/// depends on how many threads someone configured.
+fn cholesky_solve_seq(
+    a: &Mat<f64>,
+    r: &Mat<f64>,
+) -> std::result::Result<Mat<f64>, llt::factor::LltError> {
+    let n = a.nrows();
+    let mut l = Mat::<f64>::zeros(n, n);
+    l.copy_from_triangular_lower(a.as_ref());
+    let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
+        n,
+        Par::Seq,
+        Default::default(),
+    ));
+    llt::factor::cholesky_in_place(
+        l.as_mut(),
+        Default::default(),
+        Par::Seq,
+        MemStack::new(&mut mem),
+        Default::default(),
+    )?;
+    let mut x = r.clone();
+    let mut mem = MemBuffer::new(llt::solve::solve_in_place_scratch::<f64>(
+        n,
+        x.ncols(),
+        Par::Seq,
+    ));
+    llt::solve::solve_in_place_with_conj(
+        l.as_ref(),
+        Conj::No,
+        x.as_mut(),
+        Par::Seq,
+        MemStack::new(&mut mem),
+    );
+    Ok(x)
 }

@@ -57,6 +57,28 @@ impl SuiteData {
         code: &BTreeMap<String, String>,
         progress: &ProgressBar,
     ) -> Result<Self> {
+        Self::prepare_impl(profile, cache_dir, code, progress, true)
+    }
+
+    /// As [`SuiteData::prepare`], but only loads: if the cache under `cache_dir` lacks any of
+    /// the six sets for this configuration, fails with [`ExpError::NoData`] instead of
+    /// simulating them (for `--report-only`, which must not start work).
+    pub fn load_cached(
+        profile: &DataProfile,
+        cache_dir: &Path,
+        code: &BTreeMap<String, String>,
+        progress: &ProgressBar,
+    ) -> Result<Self> {
+        Self::prepare_impl(profile, cache_dir, code, progress, false)
+    }
+
+    fn prepare_impl(
+        profile: &DataProfile,
+        cache_dir: &Path,
+        code: &BTreeMap<String, String>,
+        progress: &ProgressBar,
+        generate: bool,
+    ) -> Result<Self> {
         let suite = SuiteConfig {
             seed: profile.suite_seed,
             ..SuiteConfig::default()
@@ -75,6 +97,8 @@ impl SuiteData {
             let ds = if path.exists() {
                 progress.inc(set.samples() as u64);
                 Dataset::load(&path)?
+            } else if !generate {
+                return Err(ExpError::NoData { path });
             } else {
                 progress.set_message(format!("simulating {}", set.file_stem()));
                 let before = progress.position();
@@ -89,7 +113,9 @@ impl SuiteData {
             };
             sets.insert(set, ds);
         }
-        store::write_json(&dir.join("suite.json"), &suite)?;
+        if generate {
+            store::write_json(&dir.join("suite.json"), &suite)?;
+        }
         let mut named: BTreeMap<String, Dataset> = sets
             .into_iter()
             .map(|(s, d)| (s.file_stem().to_string(), d))

@@ -70,6 +70,15 @@ pub enum ExpError {
         /// What is wrong.
         message: String,
     },
+    /// `--report-only` found no data of this configuration: nothing of it has run yet.
+    #[error(
+        "{path}: no data of this profile and code version here, so no cell of it has run \
+         (run the experiments without --report-only first, or check --out and the checkout)"
+    )]
+    NoData {
+        /// The missing data file.
+        path: PathBuf,
+    },
     /// A figure could not be drawn.
     #[error("figure {path}: {message}")]
     Plot {

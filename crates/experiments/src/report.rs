@@ -682,24 +682,41 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
         "- this run: {} trained, {} loaded from cache, {} evaluations computed, {} reused, {} cells not run, {} failed\n",
         w.trained, w.loaded, w.evaluated, w.reused, w.not_run, w.failed
     );
-    let not_run: std::collections::BTreeMap<String, String> = res
+    let finished = res
         .cells
         .iter()
-        .filter_map(|c| match &c.status {
-            CellStatus::NotRun { reason } => {
-                Some((c.spec.kind.display().to_string(), reason.clone()))
+        .filter(|c| c.status == CellStatus::Done)
+        .count();
+    if finished < res.cells.len() {
+        let _ = writeln!(
+            md,
+            "**Partial report: {finished} of {} cells finished.** Means are over the seeds that finished (the `n` of each entry).\n",
+            res.cells.len()
+        );
+    }
+    // One line per row and reason, in plan order, with the seeds it concerns.
+    let mut not_run: Vec<(String, String, Vec<usize>)> = Vec::new();
+    for c in &res.cells {
+        if let CellStatus::NotRun { reason } = &c.status {
+            let label = c.spec.label();
+            match not_run
+                .iter_mut()
+                .find(|(l, r, _)| *l == label && r == reason)
+            {
+                Some(entry) => entry.2.push(c.seed_index),
+                None => not_run.push((label, reason.clone(), vec![c.seed_index])),
             }
-            _ => None,
-        })
-        .collect();
+        }
+    }
     if !not_run.is_empty() {
         let _ = writeln!(md, "## Rows not run\n");
         let _ = writeln!(
             md,
             "These rows appear in the tables as `— (not run: …)`. No numbers were produced or substituted for them.\n"
         );
-        for (k, r) in &not_run {
-            let _ = writeln!(md, "- **{k}**: {r}");
+        for (label, reason, seeds) in &not_run {
+            let seeds: Vec<String> = seeds.iter().map(ToString::to_string).collect();
+            let _ = writeln!(md, "- **{label}** (seed {}): {reason}", seeds.join(", "));
         }
         md.push('\n');
     }

@@ -58,6 +58,10 @@ pub struct RunOptions {
     /// see [`crate::schedule`]). Results do not depend on it, only the wall time and the
     /// order of the summary lines.
     pub jobs: Option<NonZeroUsize>,
+    /// Train and evaluate nothing: collect the cells already finished under `out` (trained
+    /// and evaluated on every test set they need) and report the rest as not run. Reads only;
+    /// safe while another process is training into the same directory.
+    pub report_only: bool,
 }
 
 /// What happened to a cell.
@@ -299,7 +303,11 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
     let root = opts.out.join(&profile.name);
     let ui = Ui::new(opts.progress);
     let bar = ui.bar(0, "data  {bar:30.cyan} {pos}/{len} samples {msg}");
-    let data = SuiteData::prepare(&profile.data, &root.join("data"), &opts.code, &bar)?;
+    let data = if opts.report_only {
+        SuiteData::load_cached(&profile.data, &root.join("data"), &opts.code, &bar)?
+    } else {
+        SuiteData::prepare(&profile.data, &root.join("data"), &opts.code, &bar)?
+    };
     bar.finish_and_clear();
     run_with_data(profile, &data, opts)
 }
@@ -336,7 +344,6 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
     let eval_spec = eval_windows(&profile);
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));
-    let (profile_ref, eval_ref, ui_ref) = (&profile, &eval_spec, &ui);
     let run_one = |cell: &mut CellResult| {
         let mut work = Work::default();
         if let Err(reason) = registry::available(cell.spec.kind) {
@@ -354,19 +361,23 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
             cell.spec.label(),
             cell.seed_index
         ));
-        let sets = sets_of(profile_ref, cell);
-        match run_cell(
-            profile_ref,
-            data,
-            cell,
-            &sets,
-            eval_ref,
-            &root,
-            &opts.code,
-            ui_ref,
-            &mut work,
-        ) {
-            Ok(()) => cell.status = CellStatus::Done,
+        let sets = sets_of(&profile, cell);
+        let outcome = if opts.report_only {
+            collect_cell(
+                &profile, data, cell, &sets, &eval_spec, &root, &opts.code, &mut work,
+            )
+        } else {
+            run_cell(
+                &profile, data, cell, &sets, &eval_spec, &root, &opts.code, &ui, &mut work,
+            )
+            .map(|()| None)
+        };
+        match outcome {
+            Ok(None) => cell.status = CellStatus::Done,
+            Ok(Some(reason)) => {
+                cell.status = CellStatus::NotRun { reason };
+                work.not_run += 1;
+            }
             Err(e) => {
                 cell.status = CellStatus::Failed {
                     message: e.to_string(),
@@ -378,7 +389,7 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         p.0.add(&work);
         p.1 += 1;
         overall.inc(1);
-        ui_ref.line(&summary_line(cell, p.1, runnable));
+        ui.line(&summary_line(cell, p.1, runnable));
     };
     schedule::for_each_by_priority(
         &mut cells,
@@ -419,11 +430,7 @@ fn run_cell(
     ui: &Ui,
     work: &mut Work,
 ) -> Result<()> {
-    let settings = if cell.spec.kind.is_trained() {
-        Some(profile.family(cell.spec.kind)?)
-    } else {
-        None
-    };
+    let settings = family_settings(profile, &cell.spec)?;
     let windows = train_spec(profile, &cell.spec);
     let key_body = TrainKey {
         schema: CELL_SCHEMA,
@@ -436,10 +443,7 @@ fn run_cell(
     };
     let key = store::config_key(&key_body)?;
     cell.key = key.clone();
-    let dir = root
-        .join("cells")
-        .join(cell.spec.slug())
-        .join(format!("seed{}-{key}", cell.seed_index));
+    let dir = cell_dir(root, cell, &key);
     let model_dir = dir.join("model");
     std::fs::create_dir_all(&model_dir)
         .map_err(|e| ExpError::io("create directory", &model_dir, e))?;
@@ -494,13 +498,7 @@ fn run_cell(
         }
     };
     cell.params = Some(model.num_params());
-    // Every model predicts the same frames; only its burn-in (context) differs.
-    let ctx = registry::context_for(&cell.spec, eval_spec.context);
-    let model_spec = WindowSpec {
-        context: ctx,
-        first_start: eval_spec.first_start + (eval_spec.context - ctx),
-        ..eval_spec.clone()
-    };
+    let model_spec = model_eval_spec(&cell.spec, eval_spec);
     for &set in sets {
         let eval_key = store::config_key(&EvalKey {
             train: &key,
@@ -531,6 +529,98 @@ fn run_cell(
         cell.evals.insert(set.to_string(), metrics);
     }
     Ok(())
+}
+
+/// The family settings of a trained model (`None` for the untrained reference).
+fn family_settings<'a>(
+    profile: &'a Profile,
+    spec: &ModelSpec,
+) -> Result<Option<&'a FamilySettings>> {
+    if spec.kind.is_trained() {
+        Ok(Some(profile.family(spec.kind)?))
+    } else {
+        Ok(None)
+    }
+}
+
+/// `<root>/cells/<slug>/seed<k>-<key>`.
+fn cell_dir(root: &Path, cell: &CellResult, key: &str) -> PathBuf {
+    root.join("cells")
+        .join(cell.spec.slug())
+        .join(format!("seed{}-{key}", cell.seed_index))
+}
+
+/// The evaluation windows of one model: every model predicts the same frames, only its
+/// burn-in (context) differs.
+fn model_eval_spec(spec: &ModelSpec, eval_spec: &WindowSpec) -> WindowSpec {
+    let ctx = registry::context_for(spec, eval_spec.context);
+    WindowSpec {
+        context: ctx,
+        first_start: eval_spec.first_start + (eval_spec.context - ctx),
+        ..eval_spec.clone()
+    }
+}
+
+/// `--report-only`: reads what [`run_cell`] stored for `cell`, writing nothing. Returns
+/// `Ok(None)` when the cell is trained and evaluated on every set in `sets` (the cell then
+/// holds its records), or why it is not finished yet.
+#[allow(clippy::too_many_arguments)]
+fn collect_cell(
+    profile: &Profile,
+    data: &SuiteData,
+    cell: &mut CellResult,
+    sets: &[&'static str],
+    eval_spec: &WindowSpec,
+    root: &Path,
+    code: &BTreeMap<String, String>,
+    work: &mut Work,
+) -> Result<Option<String>> {
+    let settings = family_settings(profile, &cell.spec)?;
+    let windows = train_spec(profile, &cell.spec);
+    let key = store::config_key(&TrainKey {
+        schema: CELL_SCHEMA,
+        spec: &cell.spec,
+        settings,
+        data: &data.key,
+        windows: &windows,
+        seed: cell.seed,
+        code,
+    })?;
+    cell.key = key.clone();
+    let dir = cell_dir(root, cell, &key);
+    let Some(trained) = store::read_record::<Trained>(&dir.join("trained.json"), &key)? else {
+        return Ok(Some(if dir.join("model").exists() {
+            "not finished yet (training started; --report-only)".into()
+        } else {
+            "not started yet (--report-only)".into()
+        }));
+    };
+    work.loaded += 1;
+    let model_spec = model_eval_spec(&cell.spec, eval_spec);
+    let mut evals = BTreeMap::new();
+    for &set in sets {
+        let eval_key = store::config_key(&EvalKey {
+            train: &key,
+            set,
+            windows: &model_spec,
+            batch: profile.protocol.eval_batch,
+        })?;
+        match store::read_record::<EvalMetrics>(&dir.join(format!("eval-{set}.json")), &eval_key)? {
+            Some(m) => {
+                work.reused += 1;
+                evals.insert(set.to_string(), m);
+            }
+            None => {
+                return Ok(Some(format!(
+                    "trained, not yet evaluated on {set} (--report-only)"
+                )));
+            }
+        }
+    }
+    cell.fit = Some(trained.fit);
+    cell.params = Some(trained.params);
+    cell.evals = evals;
+    Ok(None)
 }
 
 fn summary_line(cell: &CellResult, done: usize, total: usize) -> String {

@@ -321,3 +321,126 @@ fn regression_names_the_metric_that_moved() {
         "{claims:?}"
     );
 }
+
+/// Every file under `root` with its contents (to check that a run wrote nothing).
+fn snapshot(root: &Path) -> BTreeMap<std::path::PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn report_only_reads_finished_cells_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let d = data(&p);
+    let ro = RunOptions {
+        report_only: true,
+        ..opts(dir.path())
+    };
+    // Nothing has run: every cell is reported as not started, and no file appears.
+    let empty = runner::run_with_data(&p, &d, &ro).unwrap();
+    assert!(snapshot(dir.path()).is_empty());
+    assert_eq!(empty.work.not_run, empty.cells.len());
+    assert_eq!((empty.work.trained, empty.work.evaluated), (0, 0));
+    assert!(empty.cells.iter().all(|c| matches!(
+        &c.status,
+        CellStatus::NotRun { reason } if reason.contains("not started")
+    )));
+
+    // After a full run it reproduces the run's results from the records alone.
+    let full = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    let before = snapshot(&dir.path().join("unit/cells"));
+    let read = runner::run_with_data(&p, &d, &ro).unwrap();
+    assert_eq!(snapshot(&dir.path().join("unit/cells")), before);
+    let planned: usize = full.cells.iter().map(|c| c.evals.len()).sum();
+    assert_eq!(
+        (read.work.trained, read.work.evaluated, read.work.not_run),
+        (0, 0, 0)
+    );
+    assert_eq!(
+        (read.work.loaded, read.work.reused),
+        (full.cells.len(), planned)
+    );
+    assert_eq!(regress::collect(&full), regress::collect(&read));
+    for (a, b) in full.cells.iter().zip(&read.cells) {
+        assert_eq!((&a.key, &a.params, &a.fit), (&b.key, &b.params, &b.fit));
+    }
+
+    // A cell whose training has not finished (checkpoint but no `trained.json`) and one not
+    // yet evaluated everywhere are reported as not run, the rest as before; the report says
+    // it is partial.
+    let cell_dir = |c: &runner::CellResult| {
+        dir.path()
+            .join("unit/cells")
+            .join(c.spec.slug())
+            .join(format!("seed0-{}", c.key))
+    };
+    let trained: Vec<&runner::CellResult> = full
+        .cells
+        .iter()
+        .filter(|c| c.spec.kind.is_trained())
+        .collect();
+    std::fs::remove_file(cell_dir(trained[0]).join("trained.json")).unwrap();
+    let set = trained[1].evals.keys().next_back().unwrap().clone();
+    std::fs::remove_file(cell_dir(trained[1]).join(format!("eval-{set}.json"))).unwrap();
+    let partial = runner::run_with_data(&p, &d, &ro).unwrap();
+    assert_eq!(partial.work.not_run, 2);
+    let status = |c: &runner::CellResult| {
+        partial
+            .cells
+            .iter()
+            .find(|x| x.spec == c.spec)
+            .unwrap()
+            .status
+            .clone()
+    };
+    assert!(
+        matches!(status(trained[0]), CellStatus::NotRun { reason } if reason.contains("not finished")),
+        "{:?}",
+        status(trained[0])
+    );
+    assert!(
+        matches!(status(trained[1]), CellStatus::NotRun { reason } if reason.contains(&set)),
+        "{:?}",
+        status(trained[1])
+    );
+    let out = dir.path().join("unit");
+    let md = std::fs::read_to_string(report::write(&partial, &out).unwrap()).unwrap();
+    assert!(
+        md.contains(&format!(
+            "Partial report: {} of {} cells finished",
+            partial.cells.len() - 2,
+            partial.cells.len()
+        )),
+        "{md}"
+    );
+    assert!(md.contains(&format!("**{}** (seed 0)", trained[0].spec.label())));
+}
+
+#[test]
+fn report_only_without_data_is_a_clear_error_and_simulates_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let ro = RunOptions {
+        report_only: true,
+        progress: false,
+        ..opts(dir.path())
+    };
+    let err = runner::run(&profile(20), &ro).unwrap_err();
+    assert!(matches!(err, ExpError::NoData { .. }), "{err}");
+    assert!(err.to_string().contains("trainset.smg"), "{err}");
+    assert!(snapshot(dir.path()).is_empty());
+}
