@@ -342,6 +342,13 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         "cells {bar:30.green} {pos}/{len} [{elapsed_precise}] {msg}",
     );
     let eval_spec = eval_windows(&profile);
+    let ctx = RunCtx {
+        profile: &profile,
+        data,
+        eval_spec: &eval_spec,
+        root: &root,
+        code: &opts.code,
+    };
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));
     let run_one = |cell: &mut CellResult| {
@@ -363,14 +370,9 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         ));
         let sets = sets_of(&profile, cell);
         let outcome = if opts.report_only {
-            collect_cell(
-                &profile, data, cell, &sets, &eval_spec, &root, &opts.code, &mut work,
-            )
+            collect_cell(&ctx, cell, &sets, &mut work)
         } else {
-            run_cell(
-                &profile, data, cell, &sets, &eval_spec, &root, &opts.code, &ui, &mut work,
-            )
-            .map(|()| None)
+            run_cell(&ctx, cell, &sets, &ui, &mut work).map(|()| None)
         };
         match outcome {
             Ok(None) => cell.status = CellStatus::Done,
@@ -418,32 +420,29 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
     })
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What every cell of a run shares.
+struct RunCtx<'a> {
+    profile: &'a Profile,
+    data: &'a SuiteData,
+    /// The evaluation windows of the protocol (before [`registry::context_for`]).
+    eval_spec: &'a WindowSpec,
+    /// `<out>/<profile>`.
+    root: &'a Path,
+    code: &'a BTreeMap<String, String>,
+}
+
+/// Trains (or loads) `cell` and evaluates it on `sets`, storing every record.
 fn run_cell(
-    profile: &Profile,
-    data: &SuiteData,
+    ctx: &RunCtx<'_>,
     cell: &mut CellResult,
     sets: &[&'static str],
-    eval_spec: &WindowSpec,
-    root: &Path,
-    code: &BTreeMap<String, String>,
     ui: &Ui,
     work: &mut Work,
 ) -> Result<()> {
-    let settings = family_settings(profile, &cell.spec)?;
-    let windows = train_spec(profile, &cell.spec);
-    let key_body = TrainKey {
-        schema: CELL_SCHEMA,
-        spec: &cell.spec,
-        settings,
-        data: &data.key,
-        windows: &windows,
-        seed: cell.seed,
-        code,
-    };
-    let key = store::config_key(&key_body)?;
+    let (profile, data) = (ctx.profile, ctx.data);
+    let keys = CellKeys::of(ctx, cell)?;
+    let (key, dir) = (&keys.key, &keys.dir);
     cell.key = key.clone();
-    let dir = cell_dir(root, cell, &key);
     let model_dir = dir.join("model");
     std::fs::create_dir_all(&model_dir)
         .map_err(|e| ExpError::io("create directory", &model_dir, e))?;
@@ -451,11 +450,11 @@ fn run_cell(
         &dir.join("cell.json"),
         &serde_json::json!({
             "key": key,
-            "configuration": serde_json::to_value(&key_body).ok(),
+            "configuration": keys.configuration,
         }),
     )?;
     let trained_path = dir.join("trained.json");
-    let model = match store::read_record::<Trained>(&trained_path, &key)? {
+    let model = match store::read_record::<Trained>(&trained_path, key)? {
         Some(t) => {
             work.loaded += 1;
             cell.fit = Some(t.fit);
@@ -470,10 +469,10 @@ fn run_cell(
             let t0 = Instant::now();
             let req = FitRequest {
                 spec: &cell.spec,
-                settings,
+                settings: keys.settings,
                 train: &data.train,
                 valid: &data.valid,
-                windows: &windows,
+                windows: &keys.windows,
                 seed: cell.seed,
                 dir: &model_dir,
                 progress: &bar,
@@ -486,7 +485,7 @@ fn run_cell(
             model.save(&model_dir)?;
             store::write_record(
                 &trained_path,
-                &key,
+                key,
                 &Trained {
                     fit: fit.clone(),
                     params: model.num_params(),
@@ -498,15 +497,8 @@ fn run_cell(
         }
     };
     cell.params = Some(model.num_params());
-    let model_spec = model_eval_spec(&cell.spec, eval_spec);
     for &set in sets {
-        let eval_key = store::config_key(&EvalKey {
-            train: &key,
-            set,
-            windows: &model_spec,
-            batch: profile.protocol.eval_batch,
-        })?;
-        let path = dir.join(format!("eval-{set}.json"));
+        let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
         let metrics = match store::read_record::<EvalMetrics>(&path, &eval_key)? {
             Some(m) => {
                 work.reused += 1;
@@ -517,7 +509,7 @@ fn run_cell(
                 let m = eval::evaluate(
                     model.as_ref(),
                     &test,
-                    &model_spec,
+                    &keys.eval_windows,
                     profile.protocol.eval_batch,
                     data.mm2_factor(),
                 )?;
@@ -531,64 +523,95 @@ fn run_cell(
     Ok(())
 }
 
-/// The family settings of a trained model (`None` for the untrained reference).
-fn family_settings<'a>(
-    profile: &'a Profile,
-    spec: &ModelSpec,
-) -> Result<Option<&'a FamilySettings>> {
-    if spec.kind.is_trained() {
-        Ok(Some(profile.family(spec.kind)?))
-    } else {
-        Ok(None)
+/// What a cell's records are keyed by, and where they are.
+struct CellKeys<'a> {
+    /// The family settings of a trained model (`None` for the untrained reference).
+    settings: Option<&'a FamilySettings>,
+    /// The training windows.
+    windows: WindowSpec,
+    /// The training key.
+    key: String,
+    /// The configuration the key hashes (stored in `cell.json` for humans).
+    configuration: Option<serde_json::Value>,
+    /// `<root>/cells/<slug>/seed<k>-<key>`.
+    dir: PathBuf,
+    /// The evaluation windows of this model: every model predicts the same frames, only its
+    /// burn-in (context) differs.
+    eval_windows: WindowSpec,
+}
+
+impl<'a> CellKeys<'a> {
+    fn of(ctx: &RunCtx<'a>, cell: &CellResult) -> Result<Self> {
+        let RunCtx {
+            profile,
+            data,
+            eval_spec,
+            root,
+            code,
+        } = *ctx;
+        let settings = if cell.spec.kind.is_trained() {
+            Some(profile.family(cell.spec.kind)?)
+        } else {
+            None
+        };
+        let windows = train_spec(profile, &cell.spec);
+        let body = TrainKey {
+            schema: CELL_SCHEMA,
+            spec: &cell.spec,
+            settings,
+            data: &data.key,
+            windows: &windows,
+            seed: cell.seed,
+            code,
+        };
+        let key = store::config_key(&body)?;
+        let configuration = serde_json::to_value(&body).ok();
+        let dir = root
+            .join("cells")
+            .join(cell.spec.slug())
+            .join(format!("seed{}-{key}", cell.seed_index));
+        let ctx = registry::context_for(&cell.spec, eval_spec.context);
+        let eval_windows = WindowSpec {
+            context: ctx,
+            first_start: eval_spec.first_start + (eval_spec.context - ctx),
+            ..eval_spec.clone()
+        };
+        Ok(Self {
+            settings,
+            windows,
+            key,
+            configuration,
+            dir,
+            eval_windows,
+        })
     }
-}
 
-/// `<root>/cells/<slug>/seed<k>-<key>`.
-fn cell_dir(root: &Path, cell: &CellResult, key: &str) -> PathBuf {
-    root.join("cells")
-        .join(cell.spec.slug())
-        .join(format!("seed{}-{key}", cell.seed_index))
-}
-
-/// The evaluation windows of one model: every model predicts the same frames, only its
-/// burn-in (context) differs.
-fn model_eval_spec(spec: &ModelSpec, eval_spec: &WindowSpec) -> WindowSpec {
-    let ctx = registry::context_for(spec, eval_spec.context);
-    WindowSpec {
-        context: ctx,
-        first_start: eval_spec.first_start + (eval_spec.context - ctx),
-        ..eval_spec.clone()
+    /// The record file of the evaluation on `set` and its key.
+    fn eval(&self, set: &str, batch: usize) -> Result<(PathBuf, String)> {
+        let key = store::config_key(&EvalKey {
+            train: &self.key,
+            set,
+            windows: &self.eval_windows,
+            batch,
+        })?;
+        Ok((self.dir.join(format!("eval-{set}.json")), key))
     }
 }
 
 /// `--report-only`: reads what [`run_cell`] stored for `cell`, writing nothing. Returns
 /// `Ok(None)` when the cell is trained and evaluated on every set in `sets` (the cell then
 /// holds its records), or why it is not finished yet.
-#[allow(clippy::too_many_arguments)]
 fn collect_cell(
-    profile: &Profile,
-    data: &SuiteData,
+    ctx: &RunCtx<'_>,
     cell: &mut CellResult,
     sets: &[&'static str],
-    eval_spec: &WindowSpec,
-    root: &Path,
-    code: &BTreeMap<String, String>,
     work: &mut Work,
 ) -> Result<Option<String>> {
-    let settings = family_settings(profile, &cell.spec)?;
-    let windows = train_spec(profile, &cell.spec);
-    let key = store::config_key(&TrainKey {
-        schema: CELL_SCHEMA,
-        spec: &cell.spec,
-        settings,
-        data: &data.key,
-        windows: &windows,
-        seed: cell.seed,
-        code,
-    })?;
+    let profile = ctx.profile;
+    let keys = CellKeys::of(ctx, cell)?;
+    let (key, dir) = (&keys.key, &keys.dir);
     cell.key = key.clone();
-    let dir = cell_dir(root, cell, &key);
-    let Some(trained) = store::read_record::<Trained>(&dir.join("trained.json"), &key)? else {
+    let Some(trained) = store::read_record::<Trained>(&dir.join("trained.json"), key)? else {
         return Ok(Some(if dir.join("model").exists() {
             "not finished yet (training started; --report-only)".into()
         } else {
@@ -596,16 +619,10 @@ fn collect_cell(
         }));
     };
     work.loaded += 1;
-    let model_spec = model_eval_spec(&cell.spec, eval_spec);
     let mut evals = BTreeMap::new();
     for &set in sets {
-        let eval_key = store::config_key(&EvalKey {
-            train: &key,
-            set,
-            windows: &model_spec,
-            batch: profile.protocol.eval_batch,
-        })?;
-        match store::read_record::<EvalMetrics>(&dir.join(format!("eval-{set}.json")), &eval_key)? {
+        let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
+        match store::read_record::<EvalMetrics>(&path, &eval_key)? {
             Some(m) => {
                 work.reused += 1;
                 evals.insert(set.to_string(), m);
