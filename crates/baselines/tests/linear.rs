@@ -4,24 +4,11 @@
 
 mod common;
 
-use smg_baselines::{FitOptions, FlatInput, LinearConfig, LinearModel, Windows};
+use smg_baselines::{FitOptions, LinearConfig, LinearModel};
 use smg_data::{ForwardModel, WindowSpec};
 
 fn cfg(c: usize, a: usize) -> LinearConfig {
-    LinearConfig {
-        input: FlatInput {
-            state_frames: c,
-            action_frames: a,
-            residual: false,
-        },
-        selection: Windows {
-            horizon: 10,
-            stride: 7,
-            first_start: 0,
-            max_per_sample: None,
-        },
-        ..LinearConfig::default()
-    }
+    common::linear_cfg(c, a, false)
 }
 
 #[test]

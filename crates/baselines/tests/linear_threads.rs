@@ -9,7 +9,7 @@ mod common;
 use std::num::NonZeroUsize;
 
 use smg_autodiff::{Parallelism, set_parallelism};
-use smg_baselines::{FitOptions, FlatInput, LinearConfig, LinearModel, Windows};
+use smg_baselines::{FitOptions, LinearModel};
 
 #[test]
 fn closed_form_fit_does_not_depend_on_the_thread_count() {
@@ -19,20 +19,7 @@ fn closed_form_fit_does_not_depend_on_the_thread_count() {
     let sys = common::linear_system(16, 40, 12, 3, 4, c, a, 11);
     let train = sys.data.select(&(0..12).collect::<Vec<_>>()).unwrap();
     let valid = sys.data.select(&(12..16).collect::<Vec<_>>()).unwrap();
-    let cfg = LinearConfig {
-        input: FlatInput {
-            state_frames: c,
-            action_frames: a,
-            residual: true,
-        },
-        selection: Windows {
-            horizon: 10,
-            stride: 7,
-            first_start: 0,
-            max_per_sample: None,
-        },
-        ..LinearConfig::default()
-    };
+    let cfg = common::linear_cfg(c, a, true);
     let fit = |p: Parallelism| {
         set_parallelism(p);
         let m = LinearModel::fit(&train, &valid, &cfg, &FitOptions::default())

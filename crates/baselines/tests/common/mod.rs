@@ -9,7 +9,26 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use smg_baselines::{FlatInput, LinearConfig, Windows};
 use smg_data::{Dataset, DatasetParts, Dims, ForecastInput, StateTensor, WindowSpec};
+
+/// LINEAR on `c` state frames and `a` action frames, windows of 10 steps every 7 frames.
+pub fn linear_cfg(c: usize, a: usize, residual: bool) -> LinearConfig {
+    LinearConfig {
+        input: FlatInput {
+            state_frames: c,
+            action_frames: a,
+            residual,
+        },
+        selection: Windows {
+            horizon: 10,
+            stride: 7,
+            first_start: 0,
+            max_per_sample: None,
+        },
+        ..LinearConfig::default()
+    }
+}
 
 /// Uniform in [−1, 1).
 pub fn uniform(rng: &mut ChaCha8Rng) -> f64 {
