@@ -9,7 +9,7 @@ use crate::tape::{Node, Op, Pool, Tape};
 
 /// The gradient buffer of node `j`, created from the pool on first use. Returns `None` when `j`
 /// takes no gradient. `fresh` means the buffer holds garbage and must be fully overwritten.
-fn slot<'s, T: Scalar>(
+pub(crate) fn slot<'s, T: Scalar>(
     slots: &'s mut [Option<Mat<T>>],
     pool: &mut Pool<T>,
     nodes: &[Node<T>],
@@ -27,7 +27,7 @@ fn slot<'s, T: Scalar>(
 }
 
 /// Like [`slot`] but zero-filled when fresh, for ops that write only part of the gradient.
-fn slot_zeroed<'s, T: Scalar>(
+pub(crate) fn slot_zeroed<'s, T: Scalar>(
     slots: &'s mut [Option<Mat<T>>],
     pool: &mut Pool<T>,
     nodes: &[Node<T>],
@@ -526,6 +526,15 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
                         }
                     }
                 }
+            }
+            Op::LstmGates { gi, gh, bih, bhh } => {
+                crate::lstm::backward_gates(i, (gi, gh, bih, bhh), &g, vals, nodes, slots, pool);
+            }
+            Op::LstmC { acts, c_prev } => {
+                crate::lstm::backward_c((acts, c_prev), &g, vals, nodes, slots, pool);
+            }
+            Op::LstmH { acts, c } => {
+                crate::lstm::backward_h((acts, c), &g, vals, nodes, slots, pool);
             }
             Op::EdgeMessages(m) => {
                 crate::message::backward(m, &g, vals, nodes, slots, indices, pool, par);

@@ -53,6 +53,7 @@ mod backward;
 mod gradcheck;
 mod grads;
 mod kernels;
+mod lstm;
 mod message;
 mod scalar;
 mod tape;

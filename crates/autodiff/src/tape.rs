@@ -104,6 +104,23 @@ pub(crate) enum Op<T> {
     },
     /// The fused edge-message layer ([`Tape::edge_messages`]).
     EdgeMessages(crate::message::EdgeMessagesOp),
+    /// The gate activations of the fused LSTM cell ([`Tape::lstm_cell`]).
+    LstmGates {
+        gi: u32,
+        gh: u32,
+        bih: u32,
+        bhh: u32,
+    },
+    /// The fused LSTM cell's `c = f ⊙ c_prev + i ⊙ g`.
+    LstmC {
+        acts: u32,
+        c_prev: u32,
+    },
+    /// The fused LSTM cell's `h = o ⊙ tanh(c)`.
+    LstmH {
+        acts: u32,
+        c: u32,
+    },
     /// `w·x + b` (b optional: `u32::MAX`).
     Linear {
         w: u32,

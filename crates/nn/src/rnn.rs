@@ -240,28 +240,12 @@ impl Lstm {
         x: Var,
         state: &mut LstmState,
     ) -> Var {
-        let hd = self.hidden;
         let mut input = x;
         for (k, ids) in self.layers.iter().enumerate() {
             let [wih, whh, bih, bhh] = ids.map(|id| s.param(p, id));
             let gi = s.tape.matmul(wih, input);
             let gh = s.tape.matmul(whh, state.h[k]);
-            let g = s.tape.add(gi, gh);
-            let g = s.tape.add_col(g, bih);
-            let g = s.tape.add_col(g, bhh);
-            let if_ = s.tape.slice_rows(g, 0, 2 * hd);
-            let if_ = s.tape.sigmoid(if_);
-            let i = s.tape.slice_rows(if_, 0, hd);
-            let f = s.tape.slice_rows(if_, hd, hd);
-            let gg = s.tape.slice_rows(g, 2 * hd, hd);
-            let gg = s.tape.tanh(gg);
-            let o = s.tape.slice_rows(g, 3 * hd, hd);
-            let o = s.tape.sigmoid(o);
-            let fc = s.tape.mul(f, state.c[k]);
-            let ig = s.tape.mul(i, gg);
-            let c = s.tape.add(fc, ig);
-            let tc = s.tape.tanh(c);
-            let h = s.tape.mul(o, tc);
+            let (h, c) = s.tape.lstm_cell(gi, gh, bih, bhh, state.c[k]);
             state.h[k] = h;
             state.c[k] = c;
             input = h;

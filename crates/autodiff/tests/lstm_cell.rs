@@ -1,0 +1,191 @@
+//! The fused LSTM cell (`Tape::lstm_cell`): finite-difference gradients, and values and
+//! gradients bit-identical to the composition of single operations it replaces.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use faer::Mat;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use smg_autodiff::{
+    GradcheckOptions, Gradients, ParamId, Scalar, Tape, Var, gradcheck, random_mat,
+};
+
+/// The cell written with single operations (as `smg_nn::Lstm` did before the fused op).
+fn cell_unfused<T: Scalar>(
+    t: &mut Tape<T>,
+    gi: Var,
+    gh: Var,
+    bih: Var,
+    bhh: Var,
+    c_prev: Var,
+) -> (Var, Var) {
+    let hd = t.value(c_prev).nrows();
+    let g = t.add(gi, gh);
+    let g = t.add_col(g, bih);
+    let g = t.add_col(g, bhh);
+    let if_ = t.slice_rows(g, 0, 2 * hd);
+    let if_ = t.sigmoid(if_);
+    let i = t.slice_rows(if_, 0, hd);
+    let f = t.slice_rows(if_, hd, hd);
+    let gg = t.slice_rows(g, 2 * hd, hd);
+    let gg = t.tanh(gg);
+    let o = t.slice_rows(g, 3 * hd, hd);
+    let o = t.sigmoid(o);
+    let fc = t.mul(f, c_prev);
+    let ig = t.mul(i, gg);
+    let c = t.add(fc, ig);
+    let tc = t.tanh(c);
+    let h = t.mul(o, tc);
+    (h, c)
+}
+
+#[test]
+fn lstm_cell_gradients() {
+    // One cell, both outputs reaching the loss.
+    for (hd, b) in [(1, 1), (3, 4), (2, 7)] {
+        let shapes = [(4 * hd, b), (4 * hd, b), (4 * hd, 1), (4 * hd, 1), (hd, b)];
+        let mut r = ChaCha8Rng::seed_from_u64(hd as u64 * 31 + b as u64);
+        let inputs: Vec<Mat<f64>> = shapes
+            .iter()
+            .map(|&(m, n)| random_mat(m, n, -1.5, 1.5, &mut r))
+            .collect();
+        let rep = gradcheck(&inputs, GradcheckOptions::default(), |t, v| {
+            let (h, c) = t.lstm_cell(v[0], v[1], v[2], v[3], v[4]);
+            t.concat_rows(&[h, c])
+        })
+        .unwrap_or_else(|e| panic!("lstm_cell H={hd} B={b}: {e}"));
+        assert!(rep.checked > 0);
+    }
+    // Two steps through shared weights and biases: `c` reaches the loss only through the
+    // next step, `h` through the next step's product and directly.
+    let (hd, b, d) = (2, 3, 3);
+    let shapes = [
+        (4 * hd, d),
+        (4 * hd, hd),
+        (4 * hd, 1),
+        (4 * hd, 1),
+        (d, b),
+        (d, b),
+    ];
+    let mut r = ChaCha8Rng::seed_from_u64(7);
+    let inputs: Vec<Mat<f64>> = shapes
+        .iter()
+        .map(|&(m, n)| random_mat(m, n, -1.0, 1.0, &mut r))
+        .collect();
+    let rep = gradcheck(&inputs, GradcheckOptions::default(), |t, v| {
+        let (wih, whh, bih, bhh) = (v[0], v[1], v[2], v[3]);
+        let mut h = t.constant(Mat::zeros(hd, b));
+        let mut c = t.constant(Mat::zeros(hd, b));
+        let mut outs = Vec::new();
+        for &x in &v[4..6] {
+            let gi = t.matmul(wih, x);
+            let gh = t.matmul(whh, h);
+            (h, c) = t.lstm_cell(gi, gh, bih, bhh, c);
+            outs.push(h);
+        }
+        t.concat_rows(&outs)
+    })
+    .unwrap_or_else(|e| panic!("two lstm_cell steps: {e}"));
+    assert!(rep.checked > 0);
+}
+
+fn f32_mat(m: usize, n: usize, r: &mut ChaCha8Rng) -> Mat<f32> {
+    let x = random_mat(m, n, -2.0, 2.0, r);
+    Mat::from_fn(m, n, |i, j| x[(i, j)] as f32)
+}
+
+/// Three steps of a two-layer LSTM on the tape, fused or not: every layer's `h` and `c` per
+/// step, and the gradients of the parameters and of the inputs.
+fn run(fused: bool, recording: bool, use_last_c: bool) -> (Vec<Mat<f32>>, Vec<Mat<f32>>) {
+    let (hd, b, d, steps) = (8, 5, 3, 3);
+    let mut r = ChaCha8Rng::seed_from_u64(99);
+    let mut t = Tape::<f32>::new();
+    t.set_recording(recording);
+    let mut params = Vec::new();
+    let mut layers = Vec::new();
+    for (l, input) in [d, hd].into_iter().enumerate() {
+        let ws: Vec<Var> = [(4 * hd, input), (4 * hd, hd), (4 * hd, 1), (4 * hd, 1)]
+            .iter()
+            .enumerate()
+            .map(|(k, &(m, n))| t.param(ParamId((l * 4 + k) as u32), &f32_mat(m, n, &mut r)))
+            .collect();
+        params.extend(ws.iter().map(|&w| (w, t.value(w).clone())));
+        layers.push(ws);
+    }
+    let xs: Vec<Var> = (0..steps).map(|_| t.var(f32_mat(d, b, &mut r))).collect();
+    let seed = f32_mat(hd, b, &mut r);
+    let mut h: Vec<Var> = (0..2).map(|_| t.constant(Mat::zeros(hd, b))).collect();
+    let mut c = h.clone();
+    let mut values = Vec::new();
+    let mut loss_terms = Vec::new();
+    for &x in &xs {
+        let mut input = x;
+        for (l, w) in layers.iter().enumerate() {
+            let gi = t.matmul(w[0], input);
+            let gh = t.matmul(w[1], h[l]);
+            let (hn, cn) = if fused {
+                t.lstm_cell(gi, gh, w[2], w[3], c[l])
+            } else {
+                cell_unfused(&mut t, gi, gh, w[2], w[3], c[l])
+            };
+            values.push(t.value(hn).clone());
+            values.push(t.value(cn).clone());
+            (h[l], c[l]) = (hn, cn);
+            input = hn;
+        }
+        let s = t.constant_from(&seed);
+        let term = t.mul(input, s);
+        loss_terms.push(t.sum(term));
+    }
+    if use_last_c {
+        let s = t.constant_from(&seed);
+        let term = t.mul(c[1], s);
+        loss_terms.push(t.sum(term));
+    }
+    let mut grads = Vec::new();
+    if recording {
+        let mut loss = loss_terms[0];
+        for &l in &loss_terms[1..] {
+            loss = t.add(loss, l);
+        }
+        let mut store = Gradients::new();
+        t.backward(loss, &mut store);
+        for k in 0..params.len() {
+            grads.push(
+                store
+                    .get(ParamId(k as u32))
+                    .expect("every parameter is used")
+                    .clone(),
+            );
+        }
+        for &x in &xs {
+            grads.push(t.grad(x).expect("inputs reach the loss").clone());
+        }
+    }
+    (values, grads)
+}
+
+fn bits(ms: &[Mat<f32>]) -> Vec<Vec<u32>> {
+    ms.iter()
+        .map(|m| {
+            (0..m.ncols())
+                .flat_map(|j| m.col_as_slice(j).iter().map(|x| x.to_bits()))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn lstm_cell_is_bit_identical_to_the_unfused_composition() {
+    for (recording, use_last_c) in [(true, false), (true, true), (false, false)] {
+        let (fv, fg) = run(true, recording, use_last_c);
+        let (uv, ug) = run(false, recording, use_last_c);
+        assert_eq!(bits(&fv), bits(&uv), "values (recording {recording})");
+        assert_eq!(fg.len(), ug.len());
+        assert_eq!(
+            bits(&fg),
+            bits(&ug),
+            "gradients (last c in the loss: {use_last_c})"
+        );
+    }
+}
