@@ -7,7 +7,7 @@
 //! `h` — computes each in one pass, and in backward evaluates exactly the expressions of the
 //! unfused composition in the same order (including the additions to zero-filled gradient
 //! buffers that the slices perform), so its values and gradients are bit-identical to it
-//! (`tests/gradcheck_ops.rs`).
+//! (`tests/lstm_cell.rs`).
 
 use faer::Mat;
 
@@ -116,8 +116,11 @@ impl<T: Scalar> Tape<T> {
     }
 }
 
-/// Backward of [`Op::LstmH`] (`h = o ⊙ tanh(c)`, gradient `g`): `o`'s gradient into the
-/// activations, `tanh`'s into `c`, as the unfused `mul` and `tanh` would.
+/// Backward of [`Op::LstmH`] (`h = o ⊙ tanh(c)`, gradient `g`): `tanh`'s gradient into `c`,
+/// as the unfused `mul` and `tanh` would, and the output gate's *pre-activation* gradient
+/// (through its sigmoid) into the activations' rows `3H..4H`. Doing the sigmoid step here
+/// rather than in [`backward_gates`] keeps those rows exactly zero when `h` takes no gradient,
+/// as in the unfused graph (where the output gate's sigmoid then never runs backward).
 pub(crate) fn backward_h<T: Scalar>(
     (ia, ic): (u32, u32),
     g: &Mat<T>,
@@ -134,17 +137,18 @@ pub(crate) fn backward_h<T: Scalar>(
             *t = x.tanh();
         }
     }
+    let one = T::ONE;
     if let Some(da) = slot_zeroed(slots, pool, nodes, vals, ia) {
         for j in 0..g.ncols() {
             let (gj, tj) = (g.col_as_slice(j), tc.col_as_slice(j));
+            let oj = &acts.col_as_slice(j)[3 * hd..];
             let d = &mut da.col_as_slice_mut(j)[3 * hd..];
-            for ((d, &g), &t) in d.iter_mut().zip(gj).zip(tj) {
-                *d += g * t;
+            for (((d, &g), &t), &y) in d.iter_mut().zip(gj).zip(tj).zip(oj) {
+                *d += g * t * y * (one - y);
             }
         }
     }
     if let Some((dc, fresh)) = slot(slots, pool, nodes, vals, ic) {
-        let one = T::ONE;
         for j in 0..g.ncols() {
             let (gj, tj) = (g.col_as_slice(j), tc.col_as_slice(j));
             let oj = &acts.col_as_slice(j)[3 * hd..];
@@ -200,8 +204,9 @@ pub(crate) fn backward_c<T: Scalar>(
     }
 }
 
-/// Backward of [`Op::LstmGates`] (node `i`, gradient `g` of the activations): the
-/// pre-activation gradient, then the biases (`b_hh` first) and the two products.
+/// Backward of [`Op::LstmGates`] (node `i`, gradient `g` of the activations, whose output-gate
+/// rows [`backward_h`] already took through the sigmoid): the pre-activation gradient, then
+/// the biases (`b_hh` first) and the two products.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn backward_gates<T: Scalar>(
     i: usize,
@@ -222,7 +227,9 @@ pub(crate) fn backward_gates<T: Scalar>(
         let d = dg.col_as_slice_mut(j);
         for k in 0..r {
             // `zero +`: the unfused slices add into zero-filled buffers (turning −0 into +0).
-            d[k] = if (2 * hd..3 * hd).contains(&k) {
+            d[k] = if k >= 3 * hd {
+                zero + gj[k]
+            } else if k >= 2 * hd {
                 zero + gj[k] * (one - y[k] * y[k])
             } else {
                 zero + gj[k] * y[k] * (one - y[k])

@@ -94,9 +94,21 @@ fn f32_mat(m: usize, n: usize, r: &mut ChaCha8Rng) -> Mat<f32> {
     Mat::from_fn(m, n, |i, j| x[(i, j)] as f32)
 }
 
+/// Which outputs reach the loss.
+#[derive(Clone, Copy, Debug)]
+enum Loss {
+    /// The top layer's `h` of every step.
+    H,
+    /// That and the last step's top `c`.
+    HAndLastC,
+    /// The top `h` of every step but the last, and the last step's top `c`: the last cell's
+    /// `h` takes no gradient.
+    LastCNotLastH,
+}
+
 /// Three steps of a two-layer LSTM on the tape, fused or not: every layer's `h` and `c` per
 /// step, and the gradients of the parameters and of the inputs.
-fn run(fused: bool, recording: bool, use_last_c: bool) -> (Vec<Mat<f32>>, Vec<Mat<f32>>) {
+fn run(fused: bool, recording: bool, loss: Loss) -> (Vec<Mat<f32>>, Vec<Mat<f32>>) {
     let (hd, b, d, steps) = (8, 5, 3, 3);
     let mut r = ChaCha8Rng::seed_from_u64(99);
     let mut t = Tape::<f32>::new();
@@ -118,7 +130,7 @@ fn run(fused: bool, recording: bool, use_last_c: bool) -> (Vec<Mat<f32>>, Vec<Ma
     let mut c = h.clone();
     let mut values = Vec::new();
     let mut loss_terms = Vec::new();
-    for &x in &xs {
+    for (step, &x) in xs.iter().enumerate() {
         let mut input = x;
         for (l, w) in layers.iter().enumerate() {
             let gi = t.matmul(w[0], input);
@@ -133,11 +145,13 @@ fn run(fused: bool, recording: bool, use_last_c: bool) -> (Vec<Mat<f32>>, Vec<Ma
             (h[l], c[l]) = (hn, cn);
             input = hn;
         }
-        let s = t.constant_from(&seed);
-        let term = t.mul(input, s);
-        loss_terms.push(t.sum(term));
+        if step + 1 < steps || !matches!(loss, Loss::LastCNotLastH) {
+            let s = t.constant_from(&seed);
+            let term = t.mul(input, s);
+            loss_terms.push(t.sum(term));
+        }
     }
-    if use_last_c {
+    if !matches!(loss, Loss::H) {
         let s = t.constant_from(&seed);
         let term = t.mul(c[1], s);
         loss_terms.push(t.sum(term));
@@ -177,15 +191,59 @@ fn bits(ms: &[Mat<f32>]) -> Vec<Vec<u32>> {
 
 #[test]
 fn lstm_cell_is_bit_identical_to_the_unfused_composition() {
-    for (recording, use_last_c) in [(true, false), (true, true), (false, false)] {
-        let (fv, fg) = run(true, recording, use_last_c);
-        let (uv, ug) = run(false, recording, use_last_c);
+    for (recording, loss) in [
+        (true, Loss::H),
+        (true, Loss::HAndLastC),
+        (true, Loss::LastCNotLastH),
+        (false, Loss::H),
+    ] {
+        let (fv, fg) = run(true, recording, loss);
+        let (uv, ug) = run(false, recording, loss);
         assert_eq!(bits(&fv), bits(&uv), "values (recording {recording})");
         assert_eq!(fg.len(), ug.len());
-        assert_eq!(
-            bits(&fg),
-            bits(&ug),
-            "gradients (last c in the loss: {use_last_c})"
-        );
+        assert_eq!(bits(&fg), bits(&ug), "gradients ({loss:?})");
     }
+}
+
+/// One cell with the same product as both gate inputs and the same bias twice, and an output
+/// gate that is NaN: with only `c` in the loss, `h` (NaN) takes no gradient, so every gradient
+/// stays finite — as in the unfused graph, bit for bit.
+#[test]
+fn lstm_cell_aliases_and_an_unused_h_match_the_unfused_composition() {
+    let (hd, b) = (4, 3);
+    let mut r = ChaCha8Rng::seed_from_u64(5);
+    let (w, x) = (f32_mat(4 * hd, 2, &mut r), f32_mat(2, b, &mut r));
+    let mut bias = f32_mat(4 * hd, 1, &mut r);
+    bias[(3 * hd + 1, 0)] = f32::NAN;
+    let (c0, seed) = (f32_mat(hd, b, &mut r), f32_mat(hd, b, &mut r));
+    let grads = |fused: bool| {
+        let mut t = Tape::<f32>::new();
+        let (wv, bv) = (t.param(ParamId(0), &w), t.param(ParamId(1), &bias));
+        let (xv, cv) = (t.var(x.clone()), t.var(c0.clone()));
+        let g = t.matmul(wv, xv);
+        let (h, c) = if fused {
+            t.lstm_cell(g, g, bv, bv, cv)
+        } else {
+            cell_unfused(&mut t, g, g, bv, bv, cv)
+        };
+        assert!(t.value(h).col_as_slice(1)[1].is_nan());
+        let s = t.constant_from(&seed);
+        let l = t.mul(c, s);
+        let l = t.sum(l);
+        let mut store = Gradients::new();
+        t.backward(l, &mut store);
+        let out = vec![
+            t.value(c).clone(),
+            store.get(ParamId(0)).unwrap().clone(),
+            store.get(ParamId(1)).unwrap().clone(),
+            t.grad(xv).unwrap().clone(),
+            t.grad(cv).unwrap().clone(),
+        ];
+        assert!(
+            out.iter()
+                .all(|m| (0..m.ncols()).all(|j| m.col_as_slice(j).iter().all(|v| v.is_finite())))
+        );
+        out
+    };
+    assert_eq!(bits(&grads(true)), bits(&grads(false)));
 }

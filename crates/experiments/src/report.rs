@@ -690,7 +690,7 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
     if finished < res.cells.len() {
         let _ = writeln!(
             md,
-            "**Partial report: {finished} of {} cells finished.** Means are over the seeds that finished (the `n` of each entry).\n",
+            "**Partial report: {finished} of {} cells finished.** Each mean ± std is over the seeds of its row that finished (`tables/*.csv` and `*.json` give that number, `n`; below, a single seed is marked `(1 seed)`).\n",
             res.cells.len()
         );
     }

@@ -618,13 +618,11 @@ fn collect_cell(
             "not started yet (--report-only)".into()
         }));
     };
-    work.loaded += 1;
     let mut evals = BTreeMap::new();
     for &set in sets {
         let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
         match store::read_record::<EvalMetrics>(&path, &eval_key)? {
             Some(m) => {
-                work.reused += 1;
                 evals.insert(set.to_string(), m);
             }
             None => {
@@ -634,6 +632,9 @@ fn collect_cell(
             }
         }
     }
+    // Counted only for a finished cell: an unfinished one counts as not run alone.
+    work.loaded += 1;
+    work.reused += evals.len();
     cell.fit = Some(trained.fit);
     cell.params = Some(trained.params);
     cell.evals = evals;

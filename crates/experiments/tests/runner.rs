@@ -322,7 +322,8 @@ fn regression_names_the_metric_that_moved() {
     );
 }
 
-/// Every file under `root` with its contents (to check that a run wrote nothing).
+/// Every file under `root` with its contents, and every directory (with no contents), to
+/// check that a run wrote nothing.
 fn snapshot(root: &Path) -> BTreeMap<std::path::PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
     let mut stack = vec![root.to_path_buf()];
@@ -333,6 +334,7 @@ fn snapshot(root: &Path) -> BTreeMap<std::path::PathBuf, Vec<u8>> {
         for e in entries {
             let p = e.unwrap().path();
             if p.is_dir() {
+                out.insert(p.join(""), Vec::new());
                 stack.push(p);
             } else {
                 out.insert(p.clone(), std::fs::read(&p).unwrap());
@@ -399,6 +401,17 @@ fn report_only_reads_finished_cells_and_writes_nothing() {
     std::fs::remove_file(cell_dir(trained[1]).join(format!("eval-{set}.json"))).unwrap();
     let partial = runner::run_with_data(&p, &d, &ro).unwrap();
     assert_eq!(partial.work.not_run, 2);
+    // The two unfinished cells count as not run only (not also as loaded or reused).
+    let reused: usize = partial
+        .cells
+        .iter()
+        .filter(|c| c.status == CellStatus::Done)
+        .map(|c| c.evals.len())
+        .sum();
+    assert_eq!(
+        (partial.work.loaded, partial.work.reused),
+        (partial.cells.len() - 2, reused)
+    );
     let status = |c: &runner::CellResult| {
         partial
             .cells
