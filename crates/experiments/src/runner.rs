@@ -613,9 +613,9 @@ fn collect_cell(
     cell.key = key.clone();
     let Some(trained) = store::read_record::<Trained>(&dir.join("trained.json"), key)? else {
         return Ok(Some(if dir.join("model").exists() {
-            "not finished yet (training started; --report-only)".into()
+            "report only: training started, not finished yet".into()
         } else {
-            "not started yet (--report-only)".into()
+            "report only: not started yet".into()
         }));
     };
     let mut evals = BTreeMap::new();
@@ -627,7 +627,7 @@ fn collect_cell(
             }
             None => {
                 return Ok(Some(format!(
-                    "trained, not yet evaluated on {set} (--report-only)"
+                    "report only: trained, not yet evaluated on {set}"
                 )));
             }
         }
