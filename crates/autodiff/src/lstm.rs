@@ -63,13 +63,27 @@ impl<T: Scalar> Tape<T> {
             for j in 0..b {
                 let (x, y) = (self.val(igi).col_as_slice(j), self.val(igh).col_as_slice(j));
                 let a = acts.col_as_slice_mut(j);
-                for k in 0..r {
-                    let pre = ((x[k] + y[k]) + bi[k]) + bh[k];
-                    a[k] = if (2 * hd..3 * hd).contains(&k) {
-                        pre.tanh()
+                // Row segments with one activation each (branch-free inner loops).
+                for (rows, tanh) in [
+                    (0..2 * hd, false),
+                    (2 * hd..3 * hd, true),
+                    (3 * hd..r, false),
+                ] {
+                    let pre = x[rows.clone()]
+                        .iter()
+                        .zip(&y[rows.clone()])
+                        .zip(&bi[rows.clone()])
+                        .zip(&bh[rows.clone()]);
+                    let out = a[rows.clone()].iter_mut().zip(pre);
+                    if tanh {
+                        for (a, (((&x, &y), &bi), &bh)) in out {
+                            *a = (((x + y) + bi) + bh).tanh();
+                        }
                     } else {
-                        kernels::sigmoid(pre)
-                    };
+                        for (a, (((&x, &y), &bi), &bh)) in out {
+                            *a = kernels::sigmoid(((x + y) + bi) + bh);
+                        }
+                    }
                 }
             }
         }
@@ -225,15 +239,18 @@ pub(crate) fn backward_gates<T: Scalar>(
     for j in 0..b {
         let (gj, y) = (g.col_as_slice(j), acts.col_as_slice(j));
         let d = dg.col_as_slice_mut(j);
-        for k in 0..r {
-            // `zero +`: the unfused slices add into zero-filled buffers (turning −0 into +0).
-            d[k] = if k >= 3 * hd {
-                zero + gj[k]
-            } else if k >= 2 * hd {
-                zero + gj[k] * (one - y[k] * y[k])
-            } else {
-                zero + gj[k] * y[k] * (one - y[k])
-            };
+        // `zero +`: the unfused slices add into zero-filled buffers (turning −0 into +0).
+        let seg = |rows: std::ops::Range<usize>| (rows.clone(), rows);
+        let (sig, sig2) = seg(0..2 * hd);
+        for ((d, &g), &y) in d[sig].iter_mut().zip(&gj[sig2.clone()]).zip(&y[sig2]) {
+            *d = zero + g * y * (one - y);
+        }
+        let (tanh, tanh2) = seg(2 * hd..3 * hd);
+        for ((d, &g), &y) in d[tanh].iter_mut().zip(&gj[tanh2.clone()]).zip(&y[tanh2]) {
+            *d = zero + g * (one - y * y);
+        }
+        for (d, &g) in d[3 * hd..].iter_mut().zip(&gj[3 * hd..]) {
+            *d = zero + g;
         }
     }
     for bias in [ibh, ibi] {
