@@ -14,6 +14,10 @@ use std::time::Instant;
 use faer::{Mat, Par};
 use smg_autodiff::{Gradients, ParamId, Tape, Var};
 
+#[path = "../tests/common/lstm_unfused.rs"]
+mod lstm_unfused;
+use lstm_unfused::cell_unfused;
+
 const H: usize = 256;
 const COLS: usize = 384;
 const LAYERS: usize = 2;
@@ -28,26 +32,6 @@ fn lcg(r: usize, c: usize, seed: u64) -> Mat<f32> {
             .wrapping_add(1442695040888963407);
         ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.2
     })
-}
-
-/// The cell op by op (as `smg_nn::Lstm` wrote it before the fused op).
-fn cell_unfused(t: &mut Tape<f32>, gi: Var, gh: Var, bih: Var, bhh: Var, cp: Var) -> (Var, Var) {
-    let g = t.add(gi, gh);
-    let g = t.add_col(g, bih);
-    let g = t.add_col(g, bhh);
-    let if_ = t.slice_rows(g, 0, 2 * H);
-    let if_ = t.sigmoid(if_);
-    let i = t.slice_rows(if_, 0, H);
-    let f = t.slice_rows(if_, H, H);
-    let gg = t.slice_rows(g, 2 * H, H);
-    let gg = t.tanh(gg);
-    let o = t.slice_rows(g, 3 * H, H);
-    let o = t.sigmoid(o);
-    let fc = t.mul(f, cp);
-    let ig = t.mul(i, gg);
-    let c = t.add(fc, ig);
-    let tc = t.tanh(c);
-    (t.mul(o, tc), c)
 }
 
 /// One forward and backward pass; returns the gradients.

@@ -6,38 +6,12 @@
 use faer::Mat;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use smg_autodiff::{
-    GradcheckOptions, Gradients, ParamId, Scalar, Tape, Var, gradcheck, random_mat,
-};
+use smg_autodiff::{GradcheckOptions, Gradients, ParamId, Tape, Var, gradcheck, random_mat};
 
-/// The cell written with single operations (as `smg_nn::Lstm` did before the fused op).
-fn cell_unfused<T: Scalar>(
-    t: &mut Tape<T>,
-    gi: Var,
-    gh: Var,
-    bih: Var,
-    bhh: Var,
-    c_prev: Var,
-) -> (Var, Var) {
-    let hd = t.value(c_prev).nrows();
-    let g = t.add(gi, gh);
-    let g = t.add_col(g, bih);
-    let g = t.add_col(g, bhh);
-    let if_ = t.slice_rows(g, 0, 2 * hd);
-    let if_ = t.sigmoid(if_);
-    let i = t.slice_rows(if_, 0, hd);
-    let f = t.slice_rows(if_, hd, hd);
-    let gg = t.slice_rows(g, 2 * hd, hd);
-    let gg = t.tanh(gg);
-    let o = t.slice_rows(g, 3 * hd, hd);
-    let o = t.sigmoid(o);
-    let fc = t.mul(f, c_prev);
-    let ig = t.mul(i, gg);
-    let c = t.add(fc, ig);
-    let tc = t.tanh(c);
-    let h = t.mul(o, tc);
-    (h, c)
+mod common {
+    pub mod lstm_unfused;
 }
+use common::lstm_unfused::cell_unfused;
 
 #[test]
 fn lstm_cell_gradients() {
