@@ -18,21 +18,15 @@ use faer::linalg::matmul::matmul as mm;
 use faer::{Accum, Mat, Par};
 use smg_autodiff::{Gradients, MessageAct, ParamId, Tape};
 
+#[path = "common/lcg.rs"]
+mod lcg;
+use lcg::lcg;
+
 const H: usize = 256;
 const SAMPLES: usize = 16;
 const NODES: usize = 12;
 const BLOCK: usize = 256;
 const REPS: usize = 200;
-
-fn lcg(r: usize, c: usize, seed: u64) -> Mat<f32> {
-    let mut s = seed;
-    Mat::from_fn(r, c, |_, _| {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.2
-    })
-}
 
 fn main() {
     faer::set_global_parallelism(Par::Seq);

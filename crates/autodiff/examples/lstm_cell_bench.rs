@@ -18,21 +18,15 @@ use smg_autodiff::{Gradients, ParamId, Tape, Var};
 mod lstm_unfused;
 use lstm_unfused::cell_unfused;
 
+#[path = "common/lcg.rs"]
+mod lcg;
+use lcg::lcg;
+
 const H: usize = 256;
 const COLS: usize = 384;
 const LAYERS: usize = 2;
 const STEPS: usize = 59;
 const REPS: usize = 7;
-
-fn lcg(r: usize, c: usize, seed: u64) -> Mat<f32> {
-    let mut s = seed;
-    Mat::from_fn(r, c, |_, _| {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.2
-    })
-}
 
 /// One forward and backward pass; returns the gradients.
 fn pass(t: &mut Tape<f32>, params: &[Mat<f32>], xs: &[Mat<f32>], fused: bool) -> Gradients<f32> {
