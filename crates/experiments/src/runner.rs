@@ -454,7 +454,30 @@ fn run_cell(
         }),
     )?;
     let trained_path = dir.join("trained.json");
-    let model = match store::read_record::<Trained>(&trained_path, key)? {
+    // The evaluation records already stored; the model is loaded (or trained) only when one
+    // is missing, so a finished cell needs its records alone, not its checkpoint files.
+    let mut stored = BTreeMap::new();
+    for &set in sets {
+        let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
+        if let Some(m) = store::read_record::<EvalMetrics>(&path, &eval_key)? {
+            stored.insert(set, m);
+        }
+    }
+    let trained = store::read_record::<Trained>(&trained_path, key)?;
+    if let Some(t) = &trained
+        && stored.len() == sets.len()
+    {
+        work.loaded += 1;
+        work.reused += stored.len();
+        cell.fit = Some(t.fit.clone());
+        cell.params = Some(t.params);
+        cell.evals = stored
+            .into_iter()
+            .map(|(set, m)| (set.to_string(), m))
+            .collect();
+        return Ok(());
+    }
+    let model = match trained {
         Some(t) => {
             work.loaded += 1;
             cell.fit = Some(t.fit);
@@ -499,7 +522,7 @@ fn run_cell(
     cell.params = Some(model.num_params());
     for &set in sets {
         let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
-        let metrics = match store::read_record::<EvalMetrics>(&path, &eval_key)? {
+        let metrics = match stored.remove(set) {
             Some(m) => {
                 work.reused += 1;
                 m
@@ -521,6 +544,14 @@ fn run_cell(
         cell.evals.insert(set.to_string(), metrics);
     }
     Ok(())
+}
+
+/// The directory of a cell: `<root>/cells/<model slug>/seed<k>-<key>`, where `root` is
+/// `<out>/<profile name>` and `key` the cell's training key ([`CellResult::key`]).
+pub fn cell_dir(root: &Path, spec: &ModelSpec, seed_index: usize, key: &str) -> PathBuf {
+    root.join("cells")
+        .join(spec.slug())
+        .join(format!("seed{seed_index}-{key}"))
 }
 
 /// What a cell's records are keyed by, and where they are.
@@ -566,10 +597,7 @@ impl<'a> CellKeys<'a> {
         };
         let key = store::config_key(&body)?;
         let configuration = serde_json::to_value(&body).ok();
-        let dir = root
-            .join("cells")
-            .join(cell.spec.slug())
-            .join(format!("seed{}-{key}", cell.seed_index));
+        let dir = cell_dir(root, &cell.spec, cell.seed_index, &key);
         let ctx = registry::context_for(&cell.spec, eval_spec.context);
         let eval_windows = WindowSpec {
             context: ctx,

@@ -111,6 +111,28 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
     assert_eq!((again.work.evaluated, again.work.reused), (0, planned));
     assert_eq!(regress::collect(&first), regress::collect(&again));
 
+    // A finished cell needs its records alone: without its checkpoint files (an archived
+    // run, `cargo xtask archive`) it is reused as it is, neither retrained nor re-evaluated.
+    let root = dir.path().join("unit");
+    for c in first.cells.iter().filter(|c| c.spec.kind.is_trained()) {
+        let model = runner::cell_dir(&root, &c.spec, c.seed_index, &c.key).join("model");
+        assert!(model.is_dir(), "{}", model.display());
+        std::fs::rename(&model, model.with_extension("away")).unwrap();
+    }
+    let records_only = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!(
+        (records_only.work.trained, records_only.work.evaluated),
+        (0, 0)
+    );
+    assert_eq!(records_only.work.reused, planned);
+    assert_eq!(regress::collect(&first), regress::collect(&records_only));
+    // Put the checkpoints back for the resumption checks below.
+    for c in first.cells.iter().filter(|c| c.spec.kind.is_trained()) {
+        let model = runner::cell_dir(&root, &c.spec, c.seed_index, &c.key).join("model");
+        std::fs::remove_dir_all(&model).unwrap();
+        std::fs::rename(model.with_extension("away"), &model).unwrap();
+    }
+
     // A training interrupted after its last checkpoint but before `trained.json`: it resumes
     // from the checkpoint and reproduces the same model bit for bit.
     let nri = first
