@@ -4,15 +4,21 @@
 //!   [--out results/]` — regenerate the data, train and evaluate every model, write the report
 //!   to `<out>/<profile>/report.md`. Resumable: rerunning skips finished cells.
 //!   `--report-only` writes the report from the finished cells alone.
+//! * `cargo xtask archive save|restore [--profile paper] [--out results/] [--archive runs/]` —
+//!   carry a run that outlives a machine (days for `paper`) in the repository: `save` copies
+//!   finished cells' records and unfinished cells' training checkpoints into the archive,
+//!   `restore` copies them back so `experiments` resumes; see `archive.rs`.
 //! * `cargo xtask regress [--bless]` — run the `tiny` profile and compare its metrics with
 //!   `fixtures/regression/metrics.json`; check the thesis' qualitative claims.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 use std::time::Instant;
+
+mod archive;
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
@@ -65,6 +71,18 @@ enum Cmd {
         #[arg(long)]
         report_only: bool,
     },
+    /// Carry a long run across machines: copy its progress into a directory committed with
+    /// the code (`save`), or back into a results directory to resume it (`restore`).
+    ///
+    /// Typical use for the `paper` profile, which takes days on 2 cores: on a new machine
+    /// `cargo xtask archive restore --profile paper`, then `cargo xtask experiments --profile
+    /// paper`; before the machine goes away stop (or pause) the run, `cargo xtask archive
+    /// save --profile paper` and commit `runs/`. Neither command replaces anything with
+    /// something behind it (training is deterministic, so a later epoch is further along).
+    Archive {
+        #[command(subcommand)]
+        action: ArchiveCmd,
+    },
     /// Print the code versions that are part of every cell's key (one per crate, plus the
     /// build) — what a change must touch to make `experiments` retrain.
     CodeVersions,
@@ -85,6 +103,47 @@ enum Cmd {
         /// Cells trained at the same time (default: one per core, at most 8; same results).
         #[arg(long)]
         jobs: Option<NonZeroUsize>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ArchiveCmd {
+    /// Copy into --archive the records of every finished cell and the training checkpoint of
+    /// every unfinished one, remove archived cells the current code or profile supersede,
+    /// and write the manifest (archive.json) and the partial report there.
+    ///
+    /// Reads the run like `experiments --report-only` (the data must be in --out); safe while
+    /// the run trains (checkpoints are written atomically), but stop or pause it first to
+    /// carry its latest epoch.
+    Save {
+        /// The profile of the run (as for `experiments`).
+        #[arg(long, default_value = "paper")]
+        profile: String,
+        /// Seeds of the run (as for `experiments`; default: the profile's).
+        #[arg(long)]
+        seeds: Option<usize>,
+        /// Experiments of the run (as for `experiments`; default: all).
+        #[arg(long, num_args = 1..)]
+        only: Vec<String>,
+        /// The run's results root (<out>/<profile>/).
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// The archive root (<archive>/<profile>/), committed with the code.
+        #[arg(long, default_value = "runs")]
+        archive: PathBuf,
+    },
+    /// Copy every archived cell into --out where the archive is further along than what is
+    /// there (nothing is replaced by something behind it).
+    Restore {
+        /// The profile of the run.
+        #[arg(long, default_value = "paper")]
+        profile: String,
+        /// The run's results root (<out>/<profile>/).
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// The archive root (<archive>/<profile>/).
+        #[arg(long, default_value = "runs")]
+        archive: PathBuf,
     },
 }
 
@@ -164,7 +223,9 @@ fn revision(root: &Path) -> String {
 /// uncommitted changes if any. Only `src/` and `Cargo.toml` count (tests, benches, examples
 /// and docs cannot change a result), and in smg-experiments the modules that only present
 /// results (report, figures, the regression comparison) or schedule cells onto threads are
-/// left out — so editing the report does not retrain every cell. `build` covers `Cargo.lock` and the code-generation flags.
+/// left out — so editing the report does not retrain every cell. `build` covers the
+/// code-generation flags and the `Cargo.lock` entries the keyed crates depend on
+/// ([`build_version`]).
 fn code_versions(root: &Path) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
     let presentation = [
@@ -191,11 +252,87 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
         let paths: Vec<&str> = paths.iter().map(String::as_str).collect();
         out.insert(c.to_string(), version_of(root, &paths, &presentation));
     }
-    out.insert(
-        "build".into(),
-        version_of(root, &["Cargo.lock", ".cargo/config.toml"], &[]),
-    );
+    let keyed: Vec<String> = out.keys().map(|c| format!("smg-{c}")).collect();
+    out.insert("build".into(), build_version(root, &keyed));
     out
+}
+
+/// The build's part of the key: the code-generation flags (`.cargo/config.toml`) and the
+/// `Cargo.lock` entries of the keyed crates and everything they depend on — not the whole
+/// lock, so a dependency added to the tools (this xtask, the `smg` CLI) retrains nothing.
+/// Both as committed at `HEAD`, plus a `+dirty-…` hash of uncommitted changes to them.
+fn build_version(root: &Path, keyed: &[String]) -> String {
+    let config = version_of(root, &[".cargo/config.toml"], &[]);
+    let read = |rev: Option<&str>| -> Option<String> {
+        match rev {
+            Some(r) => git(root, &["show", &format!("{r}:Cargo.lock")]),
+            None => std::fs::read_to_string(root.join("Cargo.lock")).ok(),
+        }
+    };
+    let Some(committed) = read(Some("HEAD")) else {
+        return "untracked".into();
+    };
+    let closure = |lock: &str| lock_closure(lock, keyed);
+    let mut v = format!(
+        "{:016x}",
+        smg_data_fnv(format!("{config}\n{}", closure(&committed)).as_bytes())
+    );
+    let now = read(None).map(|l| closure(&l)).unwrap_or_default();
+    if now != closure(&committed) {
+        v.push_str(&format!("+dirty-{:016x}", smg_data_fnv(now.as_bytes())));
+    }
+    v
+}
+
+/// The `[[package]]` blocks of `lock` reachable from the packages named `roots` through
+/// their `dependencies` (entries `name` or `name version`), sorted and joined.
+fn lock_closure(lock: &str, roots: &[String]) -> String {
+    // (name, version, block text, dependency entries) of every package.
+    let mut pkgs: Vec<(String, String, String, Vec<String>)> = Vec::new();
+    for block in lock.split("[[package]]").skip(1) {
+        let field = |key: &str| {
+            block
+                .lines()
+                .find_map(|l| l.strip_prefix(&format!("{key} = \"")))
+                .and_then(|r| r.strip_suffix('"'))
+                .unwrap_or_default()
+                .to_string()
+        };
+        let deps: Vec<String> = block
+            .split_once("dependencies = [")
+            .map(|(_, rest)| {
+                rest.split(']')
+                    .next()
+                    .unwrap_or_default()
+                    .split(',')
+                    .map(|d| d.trim().trim_matches('"').to_string())
+                    .filter(|d| !d.is_empty())
+                    .collect()
+            })
+            .unwrap_or_default();
+        pkgs.push((
+            field("name"),
+            field("version"),
+            block.trim().to_string(),
+            deps,
+        ));
+    }
+    let mut seen: BTreeSet<usize> = BTreeSet::new();
+    let mut todo: Vec<String> = roots.to_vec();
+    while let Some(dep) = todo.pop() {
+        let (name, version) = match dep.split_once(' ') {
+            Some((n, v)) => (n, Some(v)),
+            None => (dep.as_str(), None),
+        };
+        for (i, p) in pkgs.iter().enumerate() {
+            if p.0 == name && version.is_none_or(|v| v == p.1) && seen.insert(i) {
+                todo.extend(p.3.iter().cloned());
+            }
+        }
+    }
+    let mut blocks: Vec<&str> = seen.iter().map(|&i| pkgs[i].2.as_str()).collect();
+    blocks.sort_unstable();
+    blocks.join("\n")
 }
 
 /// Hash of the committed blobs under `paths` (minus `exclude`), with `+dirty-…` for
@@ -299,6 +436,7 @@ fn main() -> ExitCode {
             fixture,
             jobs,
         } => regress_cmd(&profile, bless, &out, &fixture, jobs),
+        Cmd::Archive { action } => archive_cmd(action),
         Cmd::CodeVersions => {
             for (k, v) in code_versions(&workspace_root()) {
                 println!("{k:12} {v}");
@@ -318,6 +456,125 @@ fn main() -> ExitCode {
     }
 }
 
+fn print_summary(s: &archive::Summary) {
+    for l in &s.copied {
+        println!("copied   {l}");
+    }
+    for l in &s.kept {
+        println!("kept     {l}");
+    }
+    for r in &s.removed {
+        println!(
+            "removed  {} (superseded: same model and seed, another key)",
+            r.display()
+        );
+    }
+    for r in &s.unplanned {
+        println!("left     {} (not in this plan)", r.display());
+    }
+}
+
+fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
+    let root = workspace_root();
+    let cwd = std::env::current_dir().context("reading the current directory")?;
+    match action {
+        ArchiveCmd::Save {
+            profile,
+            seeds,
+            only,
+            out,
+            archive,
+        } => {
+            let (p, _) = load_profile(&root, &profile)?;
+            let opts = RunOptions {
+                out: resolve(&cwd, &out),
+                seeds,
+                only: parse_only(&only)?,
+                revision: revision(&root),
+                code: code_versions(&root),
+                progress: false,
+                jobs: None,
+                report_only: true,
+            };
+            let res = runner::run(&p, &opts).context("reading the run (as --report-only)")?;
+            let cells: Vec<archive::PlannedCell> = res
+                .cells
+                .iter()
+                .filter(|c| !c.key.is_empty())
+                .map(|c| archive::PlannedCell {
+                    label: format!("{} seed {}", c.spec.label(), c.seed_index),
+                    rel: runner::cell_dir(Path::new(""), &c.spec, c.seed_index, &c.key),
+                    state: if c.status == runner::CellStatus::Done {
+                        archive::State::Finished
+                    } else {
+                        archive::State::Unfinished
+                    },
+                })
+                .collect();
+            let from = opts.out.join(&res.profile.name);
+            let to = resolve(&cwd, &archive).join(&res.profile.name);
+            let s = archive::save(&cells, &from, &to)?;
+            print_summary(&s);
+            let report = report::write(&res, &to).context("writing the report into the archive")?;
+            let manifest = serde_json::json!({
+                "profile": res.profile.name,
+                "seeds": res.profile.seeds,
+                "revision": res.revision,
+                "code": res.code,
+                "data_key": res.data_key,
+                "cells": s.archived.iter().map(|(label, dir, at)| serde_json::json!({
+                    "cell": label,
+                    "dir": dir.display().to_string(),
+                    "archived": at,
+                })).collect::<Vec<_>>(),
+            });
+            let path = to.join(archive::MANIFEST);
+            smg_experiments::store::write_json(&path, &manifest)
+                .with_context(|| format!("writing {}", path.display()))?;
+            let finished = s.archived.iter().filter(|a| a.2 == "finished").count();
+            println!(
+                "archive {}: {finished} of {} cells finished; report {}",
+                to.display(),
+                s.archived.len(),
+                report.display()
+            );
+            Ok(())
+        }
+        ArchiveCmd::Restore {
+            profile,
+            out,
+            archive,
+        } => {
+            let (p, _) = load_profile(&root, &profile)?;
+            let from = resolve(&cwd, &archive).join(&p.name);
+            let to = resolve(&cwd, &out).join(&p.name);
+            let s = archive::restore(&from, &to)?;
+            print_summary(&s);
+            println!(
+                "restored {} cell(s) into {} ({} kept as they were)",
+                s.copied.len(),
+                to.display(),
+                s.kept.len()
+            );
+            Ok(())
+        }
+    }
+}
+
+fn parse_only(only: &[String]) -> anyhow::Result<Vec<Experiment>> {
+    let mut selected = Vec::new();
+    for name in only {
+        match Experiment::parse(name) {
+            Some(e) => selected.push(e),
+            None => bail!(
+                "--only {name}: unknown experiment (expected one of {})",
+                ALL_EXPERIMENTS.map(|e| e.name()).join(", ")
+            ),
+        }
+    }
+    Ok(selected)
+}
+
 fn experiments(
     profile: &str,
     seeds: Option<usize>,
@@ -329,16 +586,7 @@ fn experiments(
 ) -> anyhow::Result<()> {
     let root = workspace_root();
     let (p, path) = load_profile(&root, profile)?;
-    let mut selected = Vec::new();
-    for name in only {
-        match Experiment::parse(name) {
-            Some(e) => selected.push(e),
-            None => bail!(
-                "--only {name}: unknown experiment (expected one of {})",
-                ALL_EXPERIMENTS.map(|e| e.name()).join(", ")
-            ),
-        }
-    }
+    let selected = parse_only(only)?;
     let cwd = std::env::current_dir().context("reading the current directory")?;
     let opts = RunOptions {
         out: resolve(&cwd, out),
@@ -455,4 +703,57 @@ fn regress_cmd(
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LOCK: &str = r#"version = 4
+
+[[package]]
+name = "faer"
+version = "0.22.0"
+dependencies = [
+ "rand 0.9.2",
+]
+
+[[package]]
+name = "rand"
+version = "0.9.2"
+
+[[package]]
+name = "rand"
+version = "0.10.5"
+
+[[package]]
+name = "smg-nn"
+version = "0.1.0"
+dependencies = [
+ "faer",
+]
+
+[[package]]
+name = "xtask"
+version = "0.1.0"
+dependencies = [
+ "rand 0.10.5",
+ "smg-nn",
+]
+"#;
+
+    #[test]
+    fn the_build_key_follows_the_keyed_crates_dependencies_only() {
+        let roots = ["smg-nn".to_string()];
+        let base = lock_closure(LOCK, &roots);
+        assert!(base.contains("name = \"faer\"") && base.contains("\"0.9.2\""));
+        assert!(!base.contains("0.10.5") && !base.contains("xtask"));
+        // A dependency added to a tool leaves the key alone...
+        let tool = LOCK.replace(" \"smg-nn\",\n]", " \"smg-nn\",\n \"serde_json\",\n]");
+        assert_ne!(tool, LOCK);
+        assert_eq!(lock_closure(&tool, &roots), base);
+        // ... a changed version of something a keyed crate uses does not.
+        let bumped = LOCK.replace("0.22.0", "0.22.1");
+        assert_ne!(lock_closure(&bumped, &roots), base);
+    }
 }

@@ -1,0 +1,590 @@
+//! `cargo xtask archive save|restore`: carry a run that takes longer than one machine's life
+//! (the `paper` profile: days per seed on 2 cores) across machines, in the repository.
+//!
+//! `save` copies what a run has achieved from its results directory (`<out>/<profile>/`) into
+//! an archive directory (by default `runs/<profile>/`, committed): the records of every
+//! finished cell (`cell.json`, `trained.json`, `eval-*.json` — a finished cell needs nothing
+//! else, see [`smg_experiments::runner`]) and the training checkpoint of every cell still
+//! training (`model/`, so the next machine resumes it mid-way), plus a manifest and the
+//! partial report. `restore` copies the archive back into a results directory, and the same
+//! `cargo xtask experiments` command then resumes the run.
+//!
+//! Training is deterministic: the same key and seed go through the same checkpoints on every
+//! machine, so a checkpoint of a later epoch is simply further along. Neither command ever
+//! replaces a file with one that is behind it: a finished cell wins over a training one, a
+//! later epoch over an earlier one, and whatever the destination has ahead is kept (and
+//! named). `save` removes archived cells whose key the current code and profile supersede
+//! (same model and seed, another key); cells outside the current plan are kept and listed.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use smg_experiments::families::TRAIN_CHECKPOINT;
+
+/// The manifest file written into the archive by `save`.
+pub const MANIFEST: &str = "archive.json";
+
+/// Where a planned cell of the local run stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// Trained and evaluated on every test set it needs.
+    Finished,
+    /// Not finished (its `model/` directory may hold a training checkpoint).
+    Unfinished,
+}
+
+/// A cell of the current plan.
+#[derive(Debug, Clone)]
+pub struct PlannedCell {
+    /// Human-readable name (`NRI-rnn, ps=10 seed 0`).
+    pub label: String,
+    /// The cell directory relative to the profile root: `cells/<slug>/seed<k>-<key>`.
+    pub rel: PathBuf,
+    /// Its state in the local run.
+    pub state: State,
+}
+
+/// How far a cell directory is: finished, training at some epoch, or nothing yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Progress {
+    Nothing,
+    Epoch(usize),
+    Finished,
+}
+
+impl std::fmt::Display for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Progress::Nothing => write!(f, "not started"),
+            Progress::Epoch(e) => write!(f, "training, {e} epochs done"),
+            Progress::Finished => write!(f, "finished"),
+        }
+    }
+}
+
+/// What `save` or `restore` did, for the summary lines.
+#[derive(Debug, Default)]
+pub struct Summary {
+    /// One line per cell copied (`label: state`).
+    pub copied: Vec<String>,
+    /// Cells left as they were because the destination is as far or further.
+    pub kept: Vec<String>,
+    /// Superseded cell directories removed from the archive.
+    pub removed: Vec<PathBuf>,
+    /// Archived cell directories outside the current plan, left alone.
+    pub unplanned: Vec<PathBuf>,
+    /// After `save`: every planned cell with what the archive now holds of it
+    /// (`label`, directory, `finished` / `training, k epochs done` / `not started`).
+    pub archived: Vec<(String, PathBuf, String)>,
+}
+
+/// The record files of a finished cell.
+fn is_record(name: &str) -> bool {
+    name == "cell.json"
+        || name == "trained.json"
+        || (name.starts_with("eval-") && name.ends_with(".json"))
+}
+
+/// The epochs a training checkpoint records, after checking its header, length and checksum
+/// (a torn or foreign file is an error naming it).
+fn checkpoint_epoch(path: &Path) -> anyhow::Result<usize> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    // The architecture hash sits after the magic and the format version; decoding with the
+    // file's own hash checks everything else (magic, version, length, checksum, payload).
+    let arch = bytes
+        .get(12..20)
+        .and_then(|b| <[u8; 8]>::try_from(b).ok())
+        .map(u64::from_le_bytes)
+        .with_context(|| format!("{}: too short for a checkpoint", path.display()))?;
+    let ck = smg_nn::Checkpoint::from_bytes(&bytes, arch, path)
+        .with_context(|| format!("{} is not a complete checkpoint", path.display()))?;
+    Ok(ck.epoch)
+}
+
+/// How far the cell directory `dir` is.
+fn progress(dir: &Path) -> anyhow::Result<Progress> {
+    if dir.join("trained.json").is_file() {
+        return Ok(Progress::Finished);
+    }
+    let ck = dir.join("model").join(TRAIN_CHECKPOINT);
+    if ck.is_file() {
+        return Ok(Progress::Epoch(checkpoint_epoch(&ck)?));
+    }
+    Ok(Progress::Nothing)
+}
+
+/// The files of `dir` (recursively, relative to it) that carry a cell's progress: its records
+/// and its `model/` files, without temporary files of writes in flight.
+fn cell_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut stack = vec![PathBuf::new()];
+    while let Some(rel) = stack.pop() {
+        let here = dir.join(&rel);
+        let entries =
+            std::fs::read_dir(&here).with_context(|| format!("listing {}", here.display()))?;
+        for e in entries {
+            let e = e.with_context(|| format!("listing {}", here.display()))?;
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') || name.ends_with(".tmp") {
+                continue;
+            }
+            let path = rel.join(&name);
+            let ty = e
+                .file_type()
+                .with_context(|| format!("reading {}", e.path().display()))?;
+            if ty.is_dir() {
+                stack.push(path);
+            } else if ty.is_file()
+                && (rel.as_os_str().is_empty() && is_record(&name) || path.starts_with("model"))
+            {
+                out.push(path);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Makes `dst` hold exactly `files` of `src` (relative paths): copies each atomically and
+/// removes everything else in `dst`.
+fn mirror(src: &Path, dst: &Path, files: &[PathBuf]) -> anyhow::Result<()> {
+    for f in files {
+        copy_atomic(&src.join(f), &dst.join(f))?;
+    }
+    let keep: BTreeSet<&PathBuf> = files.iter().collect();
+    for f in cell_files_all(dst)? {
+        if !keep.contains(&f) {
+            let p = dst.join(&f);
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    remove_empty_dirs(dst)
+}
+
+/// Every file under `dir` (relative), whatever its name.
+fn cell_files_all(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    if !dir.is_dir() {
+        return Ok(out);
+    }
+    let mut stack = vec![PathBuf::new()];
+    while let Some(rel) = stack.pop() {
+        let here = dir.join(&rel);
+        for e in std::fs::read_dir(&here).with_context(|| format!("listing {}", here.display()))? {
+            let e = e.with_context(|| format!("listing {}", here.display()))?;
+            let path = rel.join(e.file_name());
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                stack.push(path);
+            } else {
+                out.push(path);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Removes the empty directories below `dir` (not `dir` itself).
+fn remove_empty_dirs(dir: &Path) -> anyhow::Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
+        let p = e
+            .with_context(|| format!("listing {}", dir.display()))?
+            .path();
+        if p.is_dir() {
+            remove_empty_dirs(&p)?;
+            if std::fs::read_dir(&p).is_ok_and(|mut d| d.next().is_none()) {
+                std::fs::remove_dir(&p).with_context(|| format!("removing {}", p.display()))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Copies the cell `rel` (its `files`, relative to the cell directory) from `src` to `dst`
+/// if `src` is further along, and says what it did. When both are finished, records the
+/// destination lacks (an evaluation added since) are added and nothing is replaced.
+fn carry(
+    src: &Path,
+    dst: &Path,
+    rel: &Path,
+    label: &str,
+    files: &[PathBuf],
+    s: &mut Summary,
+) -> anyhow::Result<()> {
+    let (from, to) = (src.join(rel), dst.join(rel));
+    let have = if from.is_dir() {
+        progress(&from)?
+    } else {
+        Progress::Nothing
+    };
+    let there = if to.is_dir() {
+        progress(&to)?
+    } else {
+        Progress::Nothing
+    };
+    if have == Progress::Nothing && there == Progress::Nothing {
+        return Ok(());
+    }
+    if have == Progress::Finished && there == Progress::Finished {
+        let missing: Vec<PathBuf> = files
+            .iter()
+            .filter(|f| !to.join(f).exists())
+            .cloned()
+            .collect();
+        for f in &missing {
+            copy_atomic(&from.join(f), &to.join(f))?;
+        }
+        if missing.is_empty() {
+            s.kept.push(format!("{label}: {there}, up to date"));
+        } else {
+            s.copied.push(format!(
+                "{label}: {have}, {} record(s) added",
+                missing.len()
+            ));
+        }
+        return Ok(());
+    }
+    if have <= there {
+        s.kept
+            .push(format!("{label}: {there} (the source has: {have})"));
+        return Ok(());
+    }
+    mirror(&from, &to, files)?;
+    s.copied.push(format!("{label}: {have}"));
+    Ok(())
+}
+
+fn copy_atomic(from: &Path, to: &Path) -> anyhow::Result<()> {
+    let bytes = std::fs::read(from).with_context(|| format!("reading {}", from.display()))?;
+    smg_experiments::store::write_atomic(to, &bytes)
+        .with_context(|| format!("writing {}", to.display()))
+}
+
+/// `save`: carries every planned cell from the run's profile root `run` into the archive's
+/// profile root `archive`, and removes archived cells the plan supersedes.
+pub fn save(cells: &[PlannedCell], run: &Path, archive: &Path) -> anyhow::Result<Summary> {
+    let mut s = Summary::default();
+    for c in cells {
+        let from = run.join(&c.rel);
+        if !from.is_dir() {
+            carry(run, archive, &c.rel, &c.label, &[], &mut s)?;
+            continue;
+        }
+        let all = cell_files(&from)?;
+        // The runner's own verdict decides "finished" (every evaluation it needs stored under
+        // its current key): then the records alone. A cell trained but not yet evaluated
+        // everywhere keeps its model too, so the next machine can evaluate it; one in
+        // training carries its checkpoint.
+        let files: Vec<PathBuf> = match c.state {
+            State::Finished => all
+                .into_iter()
+                .filter(|f| f.parent() == Some(Path::new("")))
+                .collect(),
+            State::Unfinished if from.join("trained.json").is_file() => all,
+            State::Unfinished => all
+                .into_iter()
+                .filter(|f| f == Path::new("cell.json") || f.starts_with("model"))
+                .collect(),
+        };
+        carry(run, archive, &c.rel, &c.label, &files, &mut s)?;
+        // A finished cell needs no model: drop one an earlier save carried mid-training.
+        let stale_model = archive.join(&c.rel).join("model");
+        if c.state == State::Finished && stale_model.is_dir() {
+            std::fs::remove_dir_all(&stale_model)
+                .with_context(|| format!("removing {}", stale_model.display()))?;
+        }
+    }
+    // Superseded: an archived directory of a planned (model, seed) under another key.
+    let planned: BTreeMap<(PathBuf, String), &Path> = cells
+        .iter()
+        .filter_map(|c| {
+            let slug = c.rel.parent()?.to_path_buf();
+            let name = c.rel.file_name()?.to_string_lossy().into_owned();
+            let seed = name.split('-').next()?.to_string();
+            Some(((slug, seed), c.rel.as_path()))
+        })
+        .collect();
+    let cells_dir = archive.join("cells");
+    if cells_dir.is_dir() {
+        for slug in read_dirs(&cells_dir)? {
+            for cell in read_dirs(&cells_dir.join(&slug))? {
+                let name = cell.to_string_lossy().into_owned();
+                let seed = name.split('-').next().unwrap_or_default().to_string();
+                let rel = Path::new("cells").join(&slug).join(&cell);
+                match planned.get(&(Path::new("cells").join(&slug), seed)) {
+                    Some(p) if *p == rel => {}
+                    Some(_) => {
+                        let p = archive.join(&rel);
+                        std::fs::remove_dir_all(&p)
+                            .with_context(|| format!("removing {}", p.display()))?;
+                        s.removed.push(rel);
+                    }
+                    None => s.unplanned.push(rel),
+                }
+            }
+        }
+        remove_empty_dirs(&cells_dir)?;
+    }
+    for c in cells {
+        let dir = archive.join(&c.rel);
+        let at = if dir.is_dir() {
+            progress(&dir)?
+        } else {
+            Progress::Nothing
+        };
+        s.archived
+            .push((c.label.clone(), c.rel.clone(), at.to_string()));
+    }
+    Ok(s)
+}
+
+/// `restore`: carries every cell of the archive's profile root `archive` into the run's
+/// profile root `run` where the archive is further along.
+pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
+    let mut s = Summary::default();
+    let cells_dir = archive.join("cells");
+    if !cells_dir.is_dir() {
+        bail!(
+            "{}: no archived cells (expected cells/<model>/seed<k>-<key>/ written by `cargo xtask archive save`)",
+            cells_dir.display()
+        );
+    }
+    for slug in read_dirs(&cells_dir)? {
+        for cell in read_dirs(&cells_dir.join(&slug))? {
+            let rel = Path::new("cells").join(&slug).join(&cell);
+            let label = rel.display().to_string();
+            let files = cell_files(&archive.join(&rel))?;
+            carry(archive, run, &rel, &label, &files, &mut s)?;
+        }
+    }
+    Ok(s)
+}
+
+/// The names of the subdirectories of `dir`, sorted.
+fn read_dirs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
+        let e = e.with_context(|| format!("listing {}", dir.display()))?;
+        if e.file_type().is_ok_and(|t| t.is_dir()) {
+            out.push(PathBuf::from(e.file_name()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ckpt(path: &Path, epoch: usize) {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let ck = smg_nn::Checkpoint {
+            epoch,
+            tensors: Vec::new(),
+            optimizer: None,
+            train: None,
+        };
+        ck.save(path, 0x5eed).unwrap();
+    }
+
+    fn write(path: &Path, text: &str) {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, text).unwrap();
+    }
+
+    fn files(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = cell_files_all(dir)
+            .unwrap()
+            .into_iter()
+            .map(|p| p.display().to_string())
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// A run with a finished cell (model files too), one in training, one not started.
+    fn run_dir(root: &Path) -> Vec<PlannedCell> {
+        let done = root.join("cells/mlp/seed0-aaaa");
+        write(&done.join("cell.json"), "{}");
+        write(&done.join("trained.json"), "{\"t\": 1}");
+        write(&done.join("eval-testset0.json"), "{\"m\": 1}");
+        write(&done.join("model/weights.ckpt"), "weights");
+        ckpt(&done.join("model/train.ckpt"), 40);
+        let training = root.join("cells/nri/seed0-bbbb");
+        write(&training.join("cell.json"), "{}");
+        ckpt(&training.join("model/train.ckpt"), 5);
+        write(&training.join("model/train.ckpt.1234.tmp"), "torn");
+        std::fs::create_dir_all(root.join("cells/lstm/seed0-cccc/model")).unwrap();
+        let cell = |label: &str, rel: &str, state| PlannedCell {
+            label: label.into(),
+            rel: rel.into(),
+            state,
+        };
+        vec![
+            cell("MLP seed 0", "cells/mlp/seed0-aaaa", State::Finished),
+            cell("NRI seed 0", "cells/nri/seed0-bbbb", State::Unfinished),
+            cell("LSTM seed 0", "cells/lstm/seed0-cccc", State::Unfinished),
+        ]
+    }
+
+    #[test]
+    fn save_carries_records_of_finished_cells_and_checkpoints_of_training_ones() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        // An archived cell the plan supersedes (same model and seed, older key), one of
+        // another seed (not in the plan), and a finished cell's leftover model.
+        write(&arch.path().join("cells/nri/seed0-old/cell.json"), "{}");
+        write(&arch.path().join("cells/nri/seed1-zzzz/cell.json"), "{}");
+        let s = save(&cells, run.path(), arch.path()).unwrap();
+        assert_eq!(
+            files(&arch.path().join("cells/mlp/seed0-aaaa")),
+            ["cell.json", "eval-testset0.json", "trained.json"]
+        );
+        assert_eq!(
+            files(&arch.path().join("cells/nri/seed0-bbbb")),
+            ["cell.json", "model/train.ckpt"]
+        );
+        assert!(!arch.path().join("cells/lstm").exists());
+        assert!(!arch.path().join("cells/nri/seed0-old").exists());
+        assert!(arch.path().join("cells/nri/seed1-zzzz").exists());
+        assert_eq!(s.removed, [PathBuf::from("cells/nri/seed0-old")]);
+        assert_eq!(s.unplanned, [PathBuf::from("cells/nri/seed1-zzzz")]);
+        let states: Vec<&str> = s.archived.iter().map(|a| a.2.as_str()).collect();
+        assert_eq!(
+            states,
+            ["finished", "training, 5 epochs done", "not started"]
+        );
+        assert_eq!(
+            std::fs::read(arch.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap(),
+            std::fs::read(run.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap()
+        );
+
+        // The run goes on: a later epoch replaces the archived one; the training cell
+        // finishes and its archived checkpoint gives way to its records.
+        ckpt(&run.path().join("cells/nri/seed0-bbbb/model/train.ckpt"), 9);
+        let s = save(&cells, run.path(), arch.path()).unwrap();
+        assert_eq!(s.archived[1].2, "training, 9 epochs done");
+        write(&run.path().join("cells/nri/seed0-bbbb/trained.json"), "{}");
+        write(
+            &run.path().join("cells/nri/seed0-bbbb/eval-testset0.json"),
+            "{}",
+        );
+        let mut finished = cells.clone();
+        finished[1].state = State::Finished;
+        save(&finished, run.path(), arch.path()).unwrap();
+        assert_eq!(
+            files(&arch.path().join("cells/nri/seed0-bbbb")),
+            ["cell.json", "eval-testset0.json", "trained.json"]
+        );
+    }
+
+    #[test]
+    fn nothing_is_replaced_by_something_behind_it() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        // The archive is ahead (another machine trained further, this one did not restore).
+        ckpt(
+            &arch.path().join("cells/nri/seed0-bbbb/model/train.ckpt"),
+            12,
+        );
+        write(
+            &arch.path().join("cells/lstm/seed0-cccc/trained.json"),
+            "{}",
+        );
+        let s = save(&cells, run.path(), arch.path()).unwrap();
+        assert_eq!(
+            checkpoint_epoch(&arch.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap(),
+            12
+        );
+        assert!(
+            arch.path()
+                .join("cells/lstm/seed0-cccc/trained.json")
+                .exists()
+        );
+        assert_eq!(s.kept.len(), 2, "{:?}", s.kept);
+        assert!(s.kept[0].contains("12 epochs") && s.kept[0].contains("5 epochs"));
+
+        // Restoring brings the local run up to the archive and keeps what is ahead locally.
+        let s = restore(arch.path(), run.path()).unwrap();
+        assert_eq!(
+            checkpoint_epoch(&run.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap(),
+            12
+        );
+        assert!(
+            run.path()
+                .join("cells/lstm/seed0-cccc/trained.json")
+                .exists()
+        );
+        // The local finished MLP is ahead of the archive (which holds it finished too now,
+        // records only): left as it is, model files included.
+        assert!(
+            run.path()
+                .join("cells/mlp/seed0-aaaa/model/weights.ckpt")
+                .exists()
+        );
+        assert_eq!(s.copied.len(), 2, "{:?}", s.copied);
+        let again = restore(arch.path(), run.path()).unwrap();
+        assert!(again.copied.is_empty(), "{:?}", again.copied);
+    }
+
+    #[test]
+    fn restore_on_a_new_machine_reproduces_the_archive_and_adds_missing_records() {
+        let (run, arch, fresh) = (
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+        );
+        let cells = run_dir(run.path());
+        save(&cells, run.path(), arch.path()).unwrap();
+        let s = restore(arch.path(), fresh.path()).unwrap();
+        assert_eq!(s.copied.len(), 2);
+        for rel in ["cells/mlp/seed0-aaaa", "cells/nri/seed0-bbbb"] {
+            assert_eq!(
+                files(&fresh.path().join(rel)),
+                files(&arch.path().join(rel))
+            );
+            for f in files(&arch.path().join(rel)) {
+                assert_eq!(
+                    std::fs::read(fresh.path().join(rel).join(&f)).unwrap(),
+                    std::fs::read(arch.path().join(rel).join(&f)).unwrap()
+                );
+            }
+        }
+        // A finished cell evaluated on one more set since: the new record is added, the
+        // others are left as they are.
+        write(
+            &run.path().join("cells/mlp/seed0-aaaa/eval-testset1.json"),
+            "{\"m\": 2}",
+        );
+        let s = save(&cells, run.path(), arch.path()).unwrap();
+        assert!(s.copied[0].contains("1 record(s) added"), "{:?}", s.copied);
+        assert!(
+            arch.path()
+                .join("cells/mlp/seed0-aaaa/eval-testset1.json")
+                .exists()
+        );
+    }
+
+    #[test]
+    fn a_damaged_checkpoint_or_an_empty_archive_is_an_error_naming_the_file() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        let ck = run.path().join("cells/nri/seed0-bbbb/model/train.ckpt");
+        let mut bytes = std::fs::read(&ck).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0xff;
+        std::fs::write(&ck, bytes).unwrap();
+        let err = format!("{:#}", save(&cells, run.path(), arch.path()).unwrap_err());
+        assert!(err.contains("train.ckpt"), "{err}");
+        assert!(!arch.path().join("cells/nri").exists());
+        let err = format!(
+            "{:#}",
+            restore(&arch.path().join("none"), run.path()).unwrap_err()
+        );
+        assert!(err.contains("no archived cells"), "{err}");
+    }
+}
