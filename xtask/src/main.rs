@@ -257,28 +257,59 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
     out
 }
 
-/// The build's part of the key: the code-generation flags (`.cargo/config.toml`) and the
-/// `Cargo.lock` entries of the keyed crates and everything they depend on — not the whole
-/// lock, so a dependency added to the tools (this xtask, the `smg` CLI) retrains nothing.
-/// Both as committed at `HEAD`, plus a `+dirty-…` hash of uncommitted changes to them.
+/// The build's part of the key: the code-generation flags (`.cargo/config.toml`), the root
+/// `Cargo.toml` (workspace dependency versions and features, profiles), the `Cargo.lock`
+/// entries of the keyed crates and of everything they depend on — not the tools' entries, so
+/// a dependency added to this xtask or the `smg` CLI retrains nothing — and the lines of the
+/// tools' manifests that set features (cargo unifies features across the build, so a feature a
+/// tool turns on can change how a keyed crate's dependency is compiled). All as committed at
+/// `HEAD`, plus a `+dirty-…` hash when the working tree differs.
 fn build_version(root: &Path, keyed: &[String]) -> String {
-    let config = version_of(root, &[".cargo/config.toml"], &[]);
-    let read = |rev: Option<&str>| -> Option<String> {
-        match rev {
-            Some(r) => git(root, &["show", &format!("{r}:Cargo.lock")]),
-            None => std::fs::read_to_string(root.join("Cargo.lock")).ok(),
+    let tools: Vec<String> = std::fs::read_dir(root.join("crates"))
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|c| !keyed.contains(&format!("smg-{c}")))
+                .map(|c| format!("crates/{c}/Cargo.toml"))
+                .collect()
+        })
+        .unwrap_or_default();
+    let inputs = |rev: Option<&str>| -> Option<String> {
+        let read = |path: &str| -> Option<String> {
+            match rev {
+                Some(r) => git(root, &["show", &format!("{r}:{path}")]),
+                None => std::fs::read_to_string(root.join(path))
+                    .ok()
+                    .map(|t| t.trim().to_string()),
+            }
+        };
+        let mut text = String::new();
+        for path in [".cargo/config.toml", "Cargo.toml"] {
+            text.push_str(&format!("== {path}\n{}\n", read(path).unwrap_or_default()));
         }
+        let lock = read("Cargo.lock")?;
+        text.push_str(&format!("== Cargo.lock\n{}\n", lock_closure(&lock, keyed)));
+        let mut manifests = tools.clone();
+        manifests.push("xtask/Cargo.toml".into());
+        manifests.sort();
+        for path in manifests {
+            let features: Vec<String> = read(&path)
+                .unwrap_or_default()
+                .lines()
+                .filter(|l| l.contains("features"))
+                .map(|l| l.trim().to_string())
+                .collect();
+            text.push_str(&format!("== {path} features\n{}\n", features.join("\n")));
+        }
+        Some(text)
     };
-    let Some(committed) = read(Some("HEAD")) else {
-        return "untracked".into();
+    let committed = inputs(Some("HEAD"));
+    let now = inputs(None).unwrap_or_default();
+    let mut v = match &committed {
+        Some(c) => format!("{:016x}", smg_data_fnv(c.as_bytes())),
+        None => "untracked".into(),
     };
-    let closure = |lock: &str| lock_closure(lock, keyed);
-    let mut v = format!(
-        "{:016x}",
-        smg_data_fnv(format!("{config}\n{}", closure(&committed)).as_bytes())
-    );
-    let now = read(None).map(|l| closure(&l)).unwrap_or_default();
-    if now != closure(&committed) {
+    if committed.as_deref() != Some(now.as_str()) {
         v.push_str(&format!("+dirty-{:016x}", smg_data_fnv(now.as_bytes())));
     }
     v
@@ -319,20 +350,33 @@ fn lock_closure(lock: &str, roots: &[String]) -> String {
     }
     let mut seen: BTreeSet<usize> = BTreeSet::new();
     let mut todo: Vec<String> = roots.to_vec();
+    // An entry is `name`, `name version` or `name version (source)`; one that matches no
+    // package (a renamed root, say) is part of the result, so it cannot go unnoticed.
+    let mut unmatched: BTreeSet<String> = BTreeSet::new();
     while let Some(dep) = todo.pop() {
-        let (name, version) = match dep.split_once(' ') {
-            Some((n, v)) => (n, Some(v)),
-            None => (dep.as_str(), None),
-        };
+        let mut parts = dep.split_whitespace();
+        let name = parts.next().unwrap_or_default();
+        let version = parts.next();
+        let mut found = false;
         for (i, p) in pkgs.iter().enumerate() {
-            if p.0 == name && version.is_none_or(|v| v == p.1) && seen.insert(i) {
-                todo.extend(p.3.iter().cloned());
+            if p.0 == name && version.is_none_or(|v| v == p.1) {
+                found = true;
+                if seen.insert(i) {
+                    todo.extend(p.3.iter().cloned());
+                }
             }
+        }
+        if !found {
+            unmatched.insert(dep);
         }
     }
     let mut blocks: Vec<&str> = seen.iter().map(|&i| pkgs[i].2.as_str()).collect();
     blocks.sort_unstable();
-    blocks.join("\n")
+    let mut out = blocks.join("\n");
+    for u in unmatched {
+        out.push_str(&format!("\nunmatched dependency {u}"));
+    }
+    out
 }
 
 /// Hash of the committed blobs under `paths` (minus `exclude`), with `+dirty-…` for
@@ -755,5 +799,19 @@ dependencies = [
         // ... a changed version of something a keyed crate uses does not.
         let bumped = LOCK.replace("0.22.0", "0.22.1");
         assert_ne!(lock_closure(&bumped, &roots), base);
+        // Source-qualified entries resolve; an entry that matches nothing is named.
+        let qualified = LOCK.replace(
+            " \"rand 0.9.2\",",
+            " \"rand 0.9.2 (registry+https://github.com/rust-lang/crates.io-index)\",",
+        );
+        assert_ne!(qualified, LOCK);
+        let q = lock_closure(&qualified, &roots);
+        assert!(q.contains("name = \"rand\"\nversion = \"0.9.2\""), "{q}");
+        assert!(!q.contains("unmatched") && !q.contains("0.10.5"), "{q}");
+        let missing = lock_closure(LOCK, &["smg-gone".to_string()]);
+        assert!(
+            missing.contains("unmatched dependency smg-gone"),
+            "{missing}"
+        );
     }
 }

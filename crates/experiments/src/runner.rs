@@ -477,13 +477,17 @@ fn run_cell(
             .collect();
         return Ok(());
     }
+    // A trained cell whose model files are gone (one carried as records alone by `cargo xtask
+    // archive`) that now needs an evaluation it lacks (e.g. a changed evaluation protocol) is
+    // trained again: training is deterministic, so that reproduces the same model.
+    let loadable = !cell.spec.kind.is_trained() || has_files(&model_dir);
     let model = match trained {
-        Some(t) => {
+        Some(t) if loadable => {
             work.loaded += 1;
             cell.fit = Some(t.fit);
             registry::load(&cell.spec, &model_dir)?
         }
-        None => {
+        _ => {
             let bar = ui.bar(
                 0,
                 "train {bar:30.yellow} {pos}/{len} {msg} [{elapsed_precise}<{eta_precise}]",
@@ -544,6 +548,17 @@ fn run_cell(
         cell.evals.insert(set.to_string(), metrics);
     }
     Ok(())
+}
+
+/// Whether `dir` holds any file other than a temporary one (of a write in flight).
+fn has_files(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|entries| {
+        entries.filter_map(|e| e.ok()).any(|e| {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            !name.starts_with('.') && !name.ends_with(".tmp")
+        })
+    })
 }
 
 /// The directory of a cell: `<root>/cells/<model slug>/seed<k>-<key>`, where `root` is

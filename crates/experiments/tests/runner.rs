@@ -126,6 +126,21 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
     );
     assert_eq!(records_only.work.reused, planned);
     assert_eq!(regress::collect(&first), regress::collect(&records_only));
+    // Such a cell that needs an evaluation it lacks is trained again (deterministically: the
+    // same model, the same metrics).
+    let lstm = first
+        .cells
+        .iter()
+        .find(|c| c.spec.kind == smg_experiments::registry::ModelKind::Lstm)
+        .unwrap();
+    let lstm_dir = runner::cell_dir(&root, &lstm.spec, lstm.seed_index, &lstm.key);
+    std::fs::remove_file(lstm_dir.join("eval-testset0.json")).unwrap();
+    let retrained = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!((retrained.work.trained, retrained.work.evaluated), (1, 1));
+    let (a, b) = (regress::collect(&first), regress::collect(&retrained));
+    for (k, v) in &a {
+        assert_eq!(v.to_bits(), b[k].to_bits(), "{k}");
+    }
     // Put the checkpoints back for the resumption checks below.
     for c in first.cells.iter().filter(|c| c.spec.kind.is_trained()) {
         let model = runner::cell_dir(&root, &c.spec, c.seed_index, &c.key).join("model");
