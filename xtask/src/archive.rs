@@ -70,8 +70,14 @@ pub struct Summary {
     pub copied: Vec<String>,
     /// Cells left as they were because the destination is as far or further.
     pub kept: Vec<String>,
-    /// Superseded cell directories removed from the archive.
-    pub removed: Vec<PathBuf>,
+    /// Superseded cell directories (same model and seed, another key): removed from the
+    /// archive with `prune`, else listed and left.
+    pub superseded: Vec<PathBuf>,
+    /// Whether `superseded` were removed.
+    pub pruned: bool,
+    /// Cells that could not be carried (e.g. a damaged checkpoint), with the error; the
+    /// others were carried all the same.
+    pub errors: Vec<String>,
     /// Archived cell directories outside the current plan, left alone.
     pub unplanned: Vec<PathBuf>,
     /// After `save`: every planned cell with what the archive now holds of it
@@ -147,14 +153,18 @@ fn cell_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 }
 
 /// Makes `dst` hold exactly `files` of `src` (relative paths): copies each atomically and
-/// removes everything else in `dst`.
+/// removes everything else in `dst` but temporary files (of a write in flight there).
 fn mirror(src: &Path, dst: &Path, files: &[PathBuf]) -> anyhow::Result<()> {
     for f in files {
         copy_atomic(&src.join(f), &dst.join(f))?;
     }
     let keep: BTreeSet<&PathBuf> = files.iter().collect();
     for f in cell_files_all(dst)? {
-        if !keep.contains(&f) {
+        let name = f
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if !keep.contains(&f) && !name.starts_with('.') && !name.ends_with(".tmp") {
             let p = dst.join(&f);
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
         }
@@ -204,14 +214,16 @@ fn remove_empty_dirs(dir: &Path) -> anyhow::Result<()> {
 }
 
 /// Copies the cell `rel` (its `files`, relative to the cell directory) from `src` to `dst`
-/// if `src` is further along, and says what it did. When both are finished, records the
-/// destination lacks (an evaluation added since) are added and nothing is replaced.
+/// if `src` is further along, and says what it did. When both are finished and `authority`
+/// (the source's records are the runner's current ones), the destination is made to hold
+/// exactly them; otherwise records the destination lacks are added and nothing is replaced.
 fn carry(
     src: &Path,
     dst: &Path,
     rel: &Path,
     label: &str,
     files: &[PathBuf],
+    authority: bool,
     s: &mut Summary,
 ) -> anyhow::Result<()> {
     let (from, to) = (src.join(rel), dst.join(rel));
@@ -226,6 +238,24 @@ fn carry(
         Progress::Nothing
     };
     if have == Progress::Nothing && there == Progress::Nothing {
+        return Ok(());
+    }
+    if have == Progress::Finished && there == Progress::Finished && authority {
+        let mut same = cell_files_all(&to)?.len() == files.len();
+        for f in files {
+            same = same
+                && std::fs::read(to.join(f)).ok()
+                    == Some(
+                        std::fs::read(from.join(f))
+                            .with_context(|| format!("reading {}", from.join(f).display()))?,
+                    );
+        }
+        if same {
+            s.kept.push(format!("{label}: {there}, up to date"));
+        } else {
+            mirror(&from, &to, files)?;
+            s.copied.push(format!("{label}: {have}, records updated"));
+        }
         return Ok(());
     }
     if have == Progress::Finished && there == Progress::Finished {
@@ -263,47 +293,84 @@ fn copy_atomic(from: &Path, to: &Path) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", to.display()))
 }
 
+/// The seed part (`seed<k>`) of a cell directory name `seed<k>-<16 hex digits key>`.
+fn seed_of(name: &str) -> Option<&str> {
+    let (seed, key) = name.split_once('-')?;
+    let ok = seed
+        .strip_prefix("seed")?
+        .chars()
+        .all(|c| c.is_ascii_digit())
+        && key.len() == 16
+        && key.chars().all(|c| c.is_ascii_hexdigit());
+    ok.then_some(seed)
+}
+
 /// `save`: carries every planned cell from the run's profile root `run` into the archive's
-/// profile root `archive`, and removes archived cells the plan supersedes.
-pub fn save(cells: &[PlannedCell], run: &Path, archive: &Path) -> anyhow::Result<Summary> {
+/// profile root `archive`, and lists (with `prune`: removes) archived cells the plan
+/// supersedes. A cell that cannot be carried is named in [`Summary::errors`] and the
+/// others are carried all the same.
+pub fn save(
+    cells: &[PlannedCell],
+    run: &Path,
+    archive: &Path,
+    prune: bool,
+) -> anyhow::Result<Summary> {
     let mut s = Summary::default();
     for c in cells {
-        let from = run.join(&c.rel);
-        if !from.is_dir() {
-            carry(run, archive, &c.rel, &c.label, &[], &mut s)?;
-            continue;
-        }
-        let all = cell_files(&from)?;
-        // The runner's own verdict decides "finished" (every evaluation it needs stored under
-        // its current key): then the records alone. A cell trained but not yet evaluated
-        // everywhere keeps its model too, so the next machine can evaluate it; one in
-        // training carries its checkpoint.
-        let files: Vec<PathBuf> = match c.state {
-            State::Finished => all
-                .into_iter()
-                .filter(|f| f.parent() == Some(Path::new("")))
-                .collect(),
-            State::Unfinished if from.join("trained.json").is_file() => all,
-            State::Unfinished => all
-                .into_iter()
-                .filter(|f| f == Path::new("cell.json") || f.starts_with("model"))
-                .collect(),
-        };
-        carry(run, archive, &c.rel, &c.label, &files, &mut s)?;
-        // A finished cell needs no model: drop one an earlier save carried mid-training.
-        let stale_model = archive.join(&c.rel).join("model");
-        if c.state == State::Finished && stale_model.is_dir() {
-            std::fs::remove_dir_all(&stale_model)
-                .with_context(|| format!("removing {}", stale_model.display()))?;
+        if let Err(e) = save_cell(c, run, archive, &mut s) {
+            s.errors.push(format!("{}: {e:#}", c.label));
         }
     }
+    s.pruned = prune;
+    prune_and_list(cells, archive, prune, &mut s)?;
+    Ok(s)
+}
+
+fn save_cell(c: &PlannedCell, run: &Path, archive: &Path, s: &mut Summary) -> anyhow::Result<()> {
+    let from = run.join(&c.rel);
+    if !from.is_dir() {
+        return carry(run, archive, &c.rel, &c.label, &[], false, s);
+    }
+    let all = cell_files(&from)?;
+    // The runner's own verdict decides "finished" (every evaluation it needs stored under
+    // its current key): then the records alone. A cell trained but not yet evaluated
+    // everywhere keeps its model too, so the next machine can evaluate it; one in
+    // training carries its checkpoint.
+    let files: Vec<PathBuf> = match c.state {
+        State::Finished => all
+            .into_iter()
+            .filter(|f| f.parent() == Some(Path::new("")))
+            .collect(),
+        State::Unfinished if from.join("trained.json").is_file() => all,
+        State::Unfinished => all
+            .into_iter()
+            .filter(|f| f == Path::new("cell.json") || f.starts_with("model"))
+            .collect(),
+    };
+    let finished = c.state == State::Finished;
+    carry(run, archive, &c.rel, &c.label, &files, finished, s)?;
+    // A finished cell needs no model: drop one an earlier save carried mid-training.
+    let stale_model = archive.join(&c.rel).join("model");
+    if finished && stale_model.is_dir() {
+        std::fs::remove_dir_all(&stale_model)
+            .with_context(|| format!("removing {}", stale_model.display()))?;
+    }
+    Ok(())
+}
+
+fn prune_and_list(
+    cells: &[PlannedCell],
+    archive: &Path,
+    prune: bool,
+    s: &mut Summary,
+) -> anyhow::Result<()> {
     // Superseded: an archived directory of a planned (model, seed) under another key.
     let planned: BTreeMap<(PathBuf, String), &Path> = cells
         .iter()
         .filter_map(|c| {
             let slug = c.rel.parent()?.to_path_buf();
             let name = c.rel.file_name()?.to_string_lossy().into_owned();
-            let seed = name.split('-').next()?.to_string();
+            let seed = seed_of(&name)?.to_string();
             Some(((slug, seed), c.rel.as_path()))
         })
         .collect();
@@ -312,15 +379,18 @@ pub fn save(cells: &[PlannedCell], run: &Path, archive: &Path) -> anyhow::Result
         for slug in read_dirs(&cells_dir)? {
             for cell in read_dirs(&cells_dir.join(&slug))? {
                 let name = cell.to_string_lossy().into_owned();
-                let seed = name.split('-').next().unwrap_or_default().to_string();
                 let rel = Path::new("cells").join(&slug).join(&cell);
-                match planned.get(&(Path::new("cells").join(&slug), seed)) {
+                let planned_here = seed_of(&name)
+                    .and_then(|seed| planned.get(&(Path::new("cells").join(&slug), seed.into())));
+                match planned_here {
                     Some(p) if *p == rel => {}
                     Some(_) => {
-                        let p = archive.join(&rel);
-                        std::fs::remove_dir_all(&p)
-                            .with_context(|| format!("removing {}", p.display()))?;
-                        s.removed.push(rel);
+                        if prune {
+                            let p = archive.join(&rel);
+                            std::fs::remove_dir_all(&p)
+                                .with_context(|| format!("removing {}", p.display()))?;
+                        }
+                        s.superseded.push(rel);
                     }
                     None => s.unplanned.push(rel),
                 }
@@ -338,7 +408,7 @@ pub fn save(cells: &[PlannedCell], run: &Path, archive: &Path) -> anyhow::Result
         s.archived
             .push((c.label.clone(), c.rel.clone(), at.to_string()));
     }
-    Ok(s)
+    Ok(())
 }
 
 /// `restore`: carries every cell of the archive's profile root `archive` into the run's
@@ -356,8 +426,11 @@ pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
         for cell in read_dirs(&cells_dir.join(&slug))? {
             let rel = Path::new("cells").join(&slug).join(&cell);
             let label = rel.display().to_string();
-            let files = cell_files(&archive.join(&rel))?;
-            carry(archive, run, &rel, &label, &files, &mut s)?;
+            let carried = cell_files(&archive.join(&rel))
+                .and_then(|files| carry(archive, run, &rel, &label, &files, false, &mut s));
+            if let Err(e) = carried {
+                s.errors.push(format!("{label}: {e:#}"));
+            }
         }
     }
     Ok(s)
@@ -408,26 +481,38 @@ mod tests {
 
     /// A run with a finished cell (model files too), one in training, one not started.
     fn run_dir(root: &Path) -> Vec<PlannedCell> {
-        let done = root.join("cells/mlp/seed0-aaaa");
+        let done = root.join("cells/mlp/seed0-aaaaaaaaaaaaaaaa");
         write(&done.join("cell.json"), "{}");
         write(&done.join("trained.json"), "{\"t\": 1}");
         write(&done.join("eval-testset0.json"), "{\"m\": 1}");
         write(&done.join("model/weights.ckpt"), "weights");
         ckpt(&done.join("model/train.ckpt"), 40);
-        let training = root.join("cells/nri/seed0-bbbb");
+        let training = root.join("cells/nri/seed0-bbbbbbbbbbbbbbbb");
         write(&training.join("cell.json"), "{}");
         ckpt(&training.join("model/train.ckpt"), 5);
         write(&training.join("model/train.ckpt.1234.tmp"), "torn");
-        std::fs::create_dir_all(root.join("cells/lstm/seed0-cccc/model")).unwrap();
+        std::fs::create_dir_all(root.join("cells/lstm/seed0-cccccccccccccccc/model")).unwrap();
         let cell = |label: &str, rel: &str, state| PlannedCell {
             label: label.into(),
             rel: rel.into(),
             state,
         };
         vec![
-            cell("MLP seed 0", "cells/mlp/seed0-aaaa", State::Finished),
-            cell("NRI seed 0", "cells/nri/seed0-bbbb", State::Unfinished),
-            cell("LSTM seed 0", "cells/lstm/seed0-cccc", State::Unfinished),
+            cell(
+                "MLP seed 0",
+                "cells/mlp/seed0-aaaaaaaaaaaaaaaa",
+                State::Finished,
+            ),
+            cell(
+                "NRI seed 0",
+                "cells/nri/seed0-bbbbbbbbbbbbbbbb",
+                State::Unfinished,
+            ),
+            cell(
+                "LSTM seed 0",
+                "cells/lstm/seed0-cccccccccccccccc",
+                State::Unfinished,
+            ),
         ]
     }
 
@@ -437,47 +522,89 @@ mod tests {
         let cells = run_dir(run.path());
         // An archived cell the plan supersedes (same model and seed, older key), one of
         // another seed (not in the plan), and a finished cell's leftover model.
-        write(&arch.path().join("cells/nri/seed0-old/cell.json"), "{}");
-        write(&arch.path().join("cells/nri/seed1-zzzz/cell.json"), "{}");
-        let s = save(&cells, run.path(), arch.path()).unwrap();
+        write(
+            &arch
+                .path()
+                .join("cells/nri/seed0-0000000000000000/cell.json"),
+            "{}",
+        );
+        write(
+            &arch
+                .path()
+                .join("cells/nri/seed1-ffffffffffffffff/cell.json"),
+            "{}",
+        );
+        let s = save(&cells, run.path(), arch.path(), true).unwrap();
         assert_eq!(
-            files(&arch.path().join("cells/mlp/seed0-aaaa")),
+            files(&arch.path().join("cells/mlp/seed0-aaaaaaaaaaaaaaaa")),
             ["cell.json", "eval-testset0.json", "trained.json"]
         );
         assert_eq!(
-            files(&arch.path().join("cells/nri/seed0-bbbb")),
+            files(&arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb")),
             ["cell.json", "model/train.ckpt"]
         );
         assert!(!arch.path().join("cells/lstm").exists());
-        assert!(!arch.path().join("cells/nri/seed0-old").exists());
-        assert!(arch.path().join("cells/nri/seed1-zzzz").exists());
-        assert_eq!(s.removed, [PathBuf::from("cells/nri/seed0-old")]);
-        assert_eq!(s.unplanned, [PathBuf::from("cells/nri/seed1-zzzz")]);
+        assert!(
+            !arch
+                .path()
+                .join("cells/nri/seed0-0000000000000000")
+                .exists()
+        );
+        assert!(
+            arch.path()
+                .join("cells/nri/seed1-ffffffffffffffff")
+                .exists()
+        );
+        assert_eq!(
+            s.superseded,
+            [PathBuf::from("cells/nri/seed0-0000000000000000")]
+        );
+        assert_eq!(
+            s.unplanned,
+            [PathBuf::from("cells/nri/seed1-ffffffffffffffff")]
+        );
         let states: Vec<&str> = s.archived.iter().map(|a| a.2.as_str()).collect();
         assert_eq!(
             states,
             ["finished", "training, 5 epochs done", "not started"]
         );
         assert_eq!(
-            std::fs::read(arch.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap(),
-            std::fs::read(run.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap()
+            std::fs::read(
+                arch.path()
+                    .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
+            )
+            .unwrap(),
+            std::fs::read(
+                run.path()
+                    .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
+            )
+            .unwrap()
         );
 
         // The run goes on: a later epoch replaces the archived one; the training cell
         // finishes and its archived checkpoint gives way to its records.
-        ckpt(&run.path().join("cells/nri/seed0-bbbb/model/train.ckpt"), 9);
-        let s = save(&cells, run.path(), arch.path()).unwrap();
+        ckpt(
+            &run.path()
+                .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt"),
+            9,
+        );
+        let s = save(&cells, run.path(), arch.path(), true).unwrap();
         assert_eq!(s.archived[1].2, "training, 9 epochs done");
-        write(&run.path().join("cells/nri/seed0-bbbb/trained.json"), "{}");
         write(
-            &run.path().join("cells/nri/seed0-bbbb/eval-testset0.json"),
+            &run.path()
+                .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/trained.json"),
+            "{}",
+        );
+        write(
+            &run.path()
+                .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/eval-testset0.json"),
             "{}",
         );
         let mut finished = cells.clone();
         finished[1].state = State::Finished;
-        save(&finished, run.path(), arch.path()).unwrap();
+        save(&finished, run.path(), arch.path(), true).unwrap();
         assert_eq!(
-            files(&arch.path().join("cells/nri/seed0-bbbb")),
+            files(&arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb")),
             ["cell.json", "eval-testset0.json", "trained.json"]
         );
     }
@@ -488,21 +615,30 @@ mod tests {
         let cells = run_dir(run.path());
         // The archive is ahead (another machine trained further, this one did not restore).
         ckpt(
-            &arch.path().join("cells/nri/seed0-bbbb/model/train.ckpt"),
+            &arch
+                .path()
+                .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt"),
             12,
         );
         write(
-            &arch.path().join("cells/lstm/seed0-cccc/trained.json"),
+            &arch
+                .path()
+                .join("cells/lstm/seed0-cccccccccccccccc/trained.json"),
             "{}",
         );
-        let s = save(&cells, run.path(), arch.path()).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true).unwrap();
         assert_eq!(
-            checkpoint_epoch(&arch.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap(),
+            checkpoint_epoch(
+                &arch
+                    .path()
+                    .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
+            )
+            .unwrap(),
             12
         );
         assert!(
             arch.path()
-                .join("cells/lstm/seed0-cccc/trained.json")
+                .join("cells/lstm/seed0-cccccccccccccccc/trained.json")
                 .exists()
         );
         assert_eq!(s.kept.len(), 2, "{:?}", s.kept);
@@ -511,19 +647,23 @@ mod tests {
         // Restoring brings the local run up to the archive and keeps what is ahead locally.
         let s = restore(arch.path(), run.path()).unwrap();
         assert_eq!(
-            checkpoint_epoch(&run.path().join("cells/nri/seed0-bbbb/model/train.ckpt")).unwrap(),
+            checkpoint_epoch(
+                &run.path()
+                    .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
+            )
+            .unwrap(),
             12
         );
         assert!(
             run.path()
-                .join("cells/lstm/seed0-cccc/trained.json")
+                .join("cells/lstm/seed0-cccccccccccccccc/trained.json")
                 .exists()
         );
         // The local finished MLP is ahead of the archive (which holds it finished too now,
         // records only): left as it is, model files included.
         assert!(
             run.path()
-                .join("cells/mlp/seed0-aaaa/model/weights.ckpt")
+                .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/model/weights.ckpt")
                 .exists()
         );
         assert_eq!(s.copied.len(), 2, "{:?}", s.copied);
@@ -539,10 +679,13 @@ mod tests {
             tempfile::tempdir().unwrap(),
         );
         let cells = run_dir(run.path());
-        save(&cells, run.path(), arch.path()).unwrap();
+        save(&cells, run.path(), arch.path(), true).unwrap();
         let s = restore(arch.path(), fresh.path()).unwrap();
         assert_eq!(s.copied.len(), 2);
-        for rel in ["cells/mlp/seed0-aaaa", "cells/nri/seed0-bbbb"] {
+        for rel in [
+            "cells/mlp/seed0-aaaaaaaaaaaaaaaa",
+            "cells/nri/seed0-bbbbbbbbbbbbbbbb",
+        ] {
             assert_eq!(
                 files(&fresh.path().join(rel)),
                 files(&arch.path().join(rel))
@@ -557,30 +700,101 @@ mod tests {
         // A finished cell evaluated on one more set since: the new record is added, the
         // others are left as they are.
         write(
-            &run.path().join("cells/mlp/seed0-aaaa/eval-testset1.json"),
+            &run.path()
+                .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset1.json"),
             "{\"m\": 2}",
         );
-        let s = save(&cells, run.path(), arch.path()).unwrap();
-        assert!(s.copied[0].contains("1 record(s) added"), "{:?}", s.copied);
+        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        assert!(s.copied[0].contains("records updated"), "{:?}", s.copied);
         assert!(
             arch.path()
-                .join("cells/mlp/seed0-aaaa/eval-testset1.json")
+                .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset1.json")
                 .exists()
         );
+    }
+
+    #[test]
+    fn save_makes_finished_records_current_restore_only_adds_and_temporaries_survive() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        save(&cells, run.path(), arch.path(), false).unwrap();
+        let rec = "cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset0.json";
+        // A re-evaluated record (another evaluation key, same cell directory) replaces the
+        // archived one on save: the runner vouched for the local records.
+        write(&run.path().join(rec), "{\"m\": 3}");
+        save(&cells, run.path(), arch.path(), false).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(arch.path().join(rec)).unwrap(),
+            "{\"m\": 3}"
+        );
+        // Restore never replaces a local record, and leaves a temporary file of a write in
+        // flight alone.
+        write(&arch.path().join(rec), "{\"m\": 4}");
+        let tmp = run
+            .path()
+            .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/.train.ckpt.tmp-1");
+        write(&tmp, "in flight");
+        ckpt(
+            &arch
+                .path()
+                .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt"),
+            8,
+        );
+        let s = restore(arch.path(), run.path()).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(run.path().join(rec)).unwrap(),
+            "{\"m\": 3}"
+        );
+        assert!(tmp.exists());
+        assert_eq!(
+            s.copied,
+            ["cells/nri/seed0-bbbbbbbbbbbbbbbb: training, 8 epochs done"]
+        );
+        // Without --prune a superseded cell is listed, not removed.
+        let old = arch.path().join("cells/mlp/seed0-1111111111111111");
+        write(&old.join("trained.json"), "{}");
+        let s = save(&cells, run.path(), arch.path(), false).unwrap();
+        assert!(old.exists());
+        assert_eq!(
+            s.superseded,
+            [PathBuf::from("cells/mlp/seed0-1111111111111111")]
+        );
+        assert_eq!(seed_of("seed12-0123456789abcdef"), Some("seed12"));
+        for bad in [
+            "seed0-aaaa",
+            "seed0-0123456789abcdef.bak",
+            "seedx-0123456789abcdef",
+            "x",
+        ] {
+            assert_eq!(seed_of(bad), None, "{bad}");
+        }
     }
 
     #[test]
     fn a_damaged_checkpoint_or_an_empty_archive_is_an_error_naming_the_file() {
         let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let cells = run_dir(run.path());
-        let ck = run.path().join("cells/nri/seed0-bbbb/model/train.ckpt");
+        let ck = run
+            .path()
+            .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt");
         let mut bytes = std::fs::read(&ck).unwrap();
         let last = bytes.len() - 1;
         bytes[last] ^= 0xff;
         std::fs::write(&ck, bytes).unwrap();
-        let err = format!("{:#}", save(&cells, run.path(), arch.path()).unwrap_err());
-        assert!(err.contains("train.ckpt"), "{err}");
+        // The damaged cell is named and not carried; the others are carried all the same.
+        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        assert_eq!(s.errors.len(), 1, "{:?}", s.errors);
+        assert!(
+            s.errors[0].starts_with("NRI seed 0: ") && s.errors[0].contains("train.ckpt"),
+            "{:?}",
+            s.errors
+        );
         assert!(!arch.path().join("cells/nri").exists());
+        assert!(
+            arch.path()
+                .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/trained.json")
+                .exists()
+        );
         let err = format!(
             "{:#}",
             restore(&arch.path().join("none"), run.path()).unwrap_err()

@@ -109,12 +109,14 @@ enum Cmd {
 #[derive(Debug, Subcommand)]
 enum ArchiveCmd {
     /// Copy into --archive the records of every finished cell and the training checkpoint of
-    /// every unfinished one, remove archived cells the current code or profile supersede,
-    /// and write the manifest (archive.json) and the partial report there.
+    /// every unfinished one, list archived cells the current code or profile supersede
+    /// (--prune removes them), and write the manifest (archive.json) and the partial report
+    /// there.
     ///
     /// Reads the run like `experiments --report-only` (the data must be in --out); safe while
     /// the run trains (checkpoints are written atomically), but stop or pause it first to
-    /// carry its latest epoch.
+    /// carry its latest epoch. Refuses to run from a checkout with uncommitted changes to the
+    /// keyed code (no commit could reproduce such cells' keys).
     Save {
         /// The profile of the run (as for `experiments`).
         #[arg(long, default_value = "paper")]
@@ -131,6 +133,10 @@ enum ArchiveCmd {
         /// The archive root (<archive>/<profile>/), committed with the code.
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
+        /// Remove archived cells superseded by the current plan (same model and seed, another
+        /// key: changed code or profile). Without it they are listed and kept.
+        #[arg(long)]
+        prune: bool,
     },
     /// Copy every archived cell into --out where the archive is further along than what is
     /// there (nothing is replaced by something behind it).
@@ -507,14 +513,24 @@ fn print_summary(s: &archive::Summary) {
     for l in &s.kept {
         println!("kept     {l}");
     }
-    for r in &s.removed {
-        println!(
-            "removed  {} (superseded: same model and seed, another key)",
-            r.display()
-        );
+    for r in &s.superseded {
+        if s.pruned {
+            println!(
+                "removed  {} (superseded: same model and seed, another key)",
+                r.display()
+            );
+        } else {
+            println!(
+                "left     {} (superseded: same model and seed, another key; --prune removes it)",
+                r.display()
+            );
+        }
     }
     for r in &s.unplanned {
         println!("left     {} (not in this plan)", r.display());
+    }
+    for e in &s.errors {
+        println!("FAILED   {e}");
     }
 }
 
@@ -528,14 +544,28 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             only,
             out,
             archive,
+            prune,
         } => {
             let (p, _) = load_profile(&root, &profile)?;
+            let code = code_versions(&root);
+            let dirty: Vec<&str> = code
+                .iter()
+                .filter(|(_, v)| v.contains("+dirty"))
+                .map(|(k, _)| k.as_str())
+                .collect();
+            if !dirty.is_empty() {
+                bail!(
+                    "uncommitted changes to the code of {} (see `cargo xtask code-versions`): \
+                     commit them first, or the archived cells' keys match no commit",
+                    dirty.join(", ")
+                );
+            }
             let opts = RunOptions {
                 out: resolve(&cwd, &out),
                 seeds,
                 only: parse_only(&only)?,
                 revision: revision(&root),
-                code: code_versions(&root),
+                code,
                 progress: false,
                 jobs: None,
                 report_only: true,
@@ -557,7 +587,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 .collect();
             let from = opts.out.join(&res.profile.name);
             let to = resolve(&cwd, &archive).join(&res.profile.name);
-            let s = archive::save(&cells, &from, &to)?;
+            let s = archive::save(&cells, &from, &to, prune)?;
             print_summary(&s);
             let report = report::write(&res, &to).context("writing the report into the archive")?;
             let manifest = serde_json::json!({
@@ -582,6 +612,9 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 s.archived.len(),
                 report.display()
             );
+            if !s.errors.is_empty() {
+                bail!("{} cell(s) could not be archived (above)", s.errors.len());
+            }
             Ok(())
         }
         ArchiveCmd::Restore {
@@ -600,6 +633,9 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 to.display(),
                 s.kept.len()
             );
+            if !s.errors.is_empty() {
+                bail!("{} cell(s) could not be restored (above)", s.errors.len());
+            }
             Ok(())
         }
     }
