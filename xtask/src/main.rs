@@ -209,11 +209,16 @@ fn git(root: &Path, args: &[&str]) -> Option<String> {
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
-/// `HEAD` plus a note if the working tree has changes.
+/// `HEAD` plus a note if the working tree has changes (outside `runs/`, the archive of long
+/// runs, which `cargo xtask archive save` itself is about to change).
 fn revision(root: &Path) -> String {
     match git(root, &["rev-parse", "HEAD"]) {
         Some(rev) => {
-            let dirty = git(root, &["status", "--porcelain"]).is_some_and(|s| !s.is_empty());
+            let dirty = git(
+                root,
+                &["status", "--porcelain", "--", ".", ":(exclude)runs"],
+            )
+            .is_some_and(|s| !s.is_empty());
             if dirty {
                 format!("{rev} (with uncommitted changes)")
             } else {
