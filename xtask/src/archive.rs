@@ -309,14 +309,21 @@ fn seed_of(name: &str) -> Option<&str> {
 /// profile root `archive`, and lists (with `prune`: removes) archived cells the plan
 /// supersedes. A cell that cannot be carried is named in [`Summary::errors`] and the
 /// others are carried all the same.
+/// With `checkpoints == false` only finished cells are carried (records, a few KB each) and
+/// the archive's unfinished cells are left as they are — for a commit in the middle of a run
+/// that should not add megabytes of checkpoints to the history.
 pub fn save(
     cells: &[PlannedCell],
     run: &Path,
     archive: &Path,
     prune: bool,
+    checkpoints: bool,
 ) -> anyhow::Result<Summary> {
     let mut s = Summary::default();
     for c in cells {
+        if !checkpoints && c.state == State::Unfinished {
+            continue;
+        }
         if let Err(e) = save_cell(c, run, archive, &mut s) {
             s.errors.push(format!("{}: {e:#}", c.label));
         }
@@ -534,7 +541,7 @@ mod tests {
                 .join("cells/nri/seed1-ffffffffffffffff/cell.json"),
             "{}",
         );
-        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
         assert_eq!(
             files(&arch.path().join("cells/mlp/seed0-aaaaaaaaaaaaaaaa")),
             ["cell.json", "eval-testset0.json", "trained.json"]
@@ -588,7 +595,7 @@ mod tests {
                 .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt"),
             9,
         );
-        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
         assert_eq!(s.archived[1].2, "training, 9 epochs done");
         write(
             &run.path()
@@ -602,7 +609,7 @@ mod tests {
         );
         let mut finished = cells.clone();
         finished[1].state = State::Finished;
-        save(&finished, run.path(), arch.path(), true).unwrap();
+        save(&finished, run.path(), arch.path(), true, true).unwrap();
         assert_eq!(
             files(&arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb")),
             ["cell.json", "eval-testset0.json", "trained.json"]
@@ -626,7 +633,7 @@ mod tests {
                 .join("cells/lstm/seed0-cccccccccccccccc/trained.json"),
             "{}",
         );
-        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
         assert_eq!(
             checkpoint_epoch(
                 &arch
@@ -679,7 +686,7 @@ mod tests {
             tempfile::tempdir().unwrap(),
         );
         let cells = run_dir(run.path());
-        save(&cells, run.path(), arch.path(), true).unwrap();
+        save(&cells, run.path(), arch.path(), true, true).unwrap();
         let s = restore(arch.path(), fresh.path()).unwrap();
         assert_eq!(s.copied.len(), 2);
         for rel in [
@@ -704,7 +711,7 @@ mod tests {
                 .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset1.json"),
             "{\"m\": 2}",
         );
-        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
         assert!(s.copied[0].contains("records updated"), "{:?}", s.copied);
         assert!(
             arch.path()
@@ -717,12 +724,12 @@ mod tests {
     fn save_makes_finished_records_current_restore_only_adds_and_temporaries_survive() {
         let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let cells = run_dir(run.path());
-        save(&cells, run.path(), arch.path(), false).unwrap();
+        save(&cells, run.path(), arch.path(), false, true).unwrap();
         let rec = "cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset0.json";
         // A re-evaluated record (another evaluation key, same cell directory) replaces the
         // archived one on save: the runner vouched for the local records.
         write(&run.path().join(rec), "{\"m\": 3}");
-        save(&cells, run.path(), arch.path(), false).unwrap();
+        save(&cells, run.path(), arch.path(), false, true).unwrap();
         assert_eq!(
             std::fs::read_to_string(arch.path().join(rec)).unwrap(),
             "{\"m\": 3}"
@@ -753,7 +760,7 @@ mod tests {
         // Without --prune a superseded cell is listed, not removed.
         let old = arch.path().join("cells/mlp/seed0-1111111111111111");
         write(&old.join("trained.json"), "{}");
-        let s = save(&cells, run.path(), arch.path(), false).unwrap();
+        let s = save(&cells, run.path(), arch.path(), false, true).unwrap();
         assert!(old.exists());
         assert_eq!(
             s.superseded,
@@ -771,6 +778,20 @@ mod tests {
     }
 
     #[test]
+    fn without_checkpoints_only_finished_cells_are_carried() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        let archived = arch
+            .path()
+            .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt");
+        ckpt(&archived, 2);
+        let s = save(&cells, run.path(), arch.path(), false, false).unwrap();
+        assert_eq!(s.copied, ["MLP seed 0: finished"]);
+        assert_eq!(checkpoint_epoch(&archived).unwrap(), 2);
+        assert_eq!(s.archived[1].2, "training, 2 epochs done");
+    }
+
+    #[test]
     fn a_damaged_checkpoint_or_an_empty_archive_is_an_error_naming_the_file() {
         let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let cells = run_dir(run.path());
@@ -782,7 +803,7 @@ mod tests {
         bytes[last] ^= 0xff;
         std::fs::write(&ck, bytes).unwrap();
         // The damaged cell is named and not carried; the others are carried all the same.
-        let s = save(&cells, run.path(), arch.path(), true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
         assert_eq!(s.errors.len(), 1, "{:?}", s.errors);
         assert!(
             s.errors[0].starts_with("NRI seed 0: ") && s.errors[0].contains("train.ckpt"),

@@ -137,6 +137,11 @@ enum ArchiveCmd {
         /// key: changed code or profile). Without it they are listed and kept.
         #[arg(long)]
         prune: bool,
+        /// Carry finished cells only and leave the archive's unfinished ones as they are (no
+        /// checkpoints: for a commit in the middle of a run, which should not add megabytes
+        /// to the history).
+        #[arg(long)]
+        no_checkpoints: bool,
     },
     /// Copy every archived cell into --out where the archive is further along than what is
     /// there (nothing is replaced by something behind it).
@@ -550,6 +555,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             out,
             archive,
             prune,
+            no_checkpoints,
         } => {
             let (p, _) = load_profile(&root, &profile)?;
             let code = code_versions(&root);
@@ -592,7 +598,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 .collect();
             let from = opts.out.join(&res.profile.name);
             let to = resolve(&cwd, &archive).join(&res.profile.name);
-            let s = archive::save(&cells, &from, &to, prune)?;
+            let s = archive::save(&cells, &from, &to, prune, !no_checkpoints)?;
             print_summary(&s);
             let report = report::write(&res, &to).context("writing the report into the archive")?;
             let manifest = serde_json::json!({
