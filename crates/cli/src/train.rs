@@ -155,6 +155,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         batch_size: a.batch_size,
         lr: a.lr,
         patience: (a.patience > 0).then_some(a.patience),
+        // One model, not a profile's rows: its dropouts come from --config
+        // (`{"model": {"dropout": …, "encoder_dropout": …}}`).
+        supervised_encoder_dropout: None,
         extra,
     };
     let train = crate::train::load_data(&a.train, "--train")?;

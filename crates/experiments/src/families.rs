@@ -175,6 +175,16 @@ fn lstm_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LstmConfig> {
     with_extra(ModelKind::Lstm, &base, s)
 }
 
+/// The encoder dropout of an NRI row: the family's `supervised_encoder_dropout` for a
+/// supervised row, the model's own (`None`) otherwise.
+fn encoder_dropout(spec: &ModelSpec, s: &FamilySettings) -> Option<f64> {
+    if spec.supervised {
+        s.supervised_encoder_dropout
+    } else {
+        None
+    }
+}
+
 fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig> {
     let d = NriTrainConfig::default();
     let ctx = context_for(req.spec, req.windows.context);
@@ -195,6 +205,7 @@ fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig
                 Supervision::Unsupervised
             },
             init_seed: req.seed,
+            encoder_dropout: encoder_dropout(req.spec, s),
             ..d.model.clone()
         },
         encoder_start: 0,
@@ -433,4 +444,31 @@ pub fn load(spec: &ModelSpec, dir: &Path) -> Result<Box<dyn TrainedModel>> {
         }
         ModelKind::HoldLast => Box::new(smg_data::HoldLast),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn supervised_encoder_dropout_reaches_only_supervised_rows() {
+        let s = FamilySettings {
+            hidden: 8,
+            epochs: 1,
+            batch_size: 4,
+            lr: 1e-3,
+            patience: None,
+            supervised_encoder_dropout: Some(0.5),
+            extra: Default::default(),
+        };
+        let sup = ModelSpec::new(ModelKind::NriRnn, true, 2, 10);
+        let unsup = ModelSpec::new(ModelKind::NriRnn, false, 2, 10);
+        assert_eq!(encoder_dropout(&sup, &s), Some(0.5));
+        assert_eq!(encoder_dropout(&unsup, &s), None);
+        let none = FamilySettings {
+            supervised_encoder_dropout: None,
+            ..s
+        };
+        assert_eq!(encoder_dropout(&sup, &none), None);
+    }
 }

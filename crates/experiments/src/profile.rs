@@ -110,6 +110,12 @@ pub struct FamilySettings {
     /// Early-stopping patience in epochs (`None`: train all epochs, keep the best).
     #[serde(default)]
     pub patience: Option<usize>,
+    /// NRI families only: encoder dropout of the *supervised* rows (thesis §5.3.3: "In the
+    /// supervised approach, we will include dropout rate of 0.5"). The unsupervised rows of
+    /// the same family keep the family's dropout (`extra.model.dropout`, default 0); `None`:
+    /// the supervised rows do too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub supervised_encoder_dropout: Option<f64>,
     /// Family-specific settings.
     #[serde(default)]
     pub extra: serde_json::Map<String, serde_json::Value>,
@@ -276,6 +282,19 @@ impl Profile {
             if let Some(n) = f.patience {
                 pos(&format!("models.{name}.patience"), n)?;
             }
+            if let Some(p) = f.supervised_encoder_dropout {
+                let field = format!("models.{name}.supervised_encoder_dropout");
+                if !ModelKind::parse(name).is_some_and(ModelKind::is_nri) {
+                    return Err(ExpError::config(
+                        field,
+                        "only in an NRI family (nri-mlp, nri-rnn)",
+                        p,
+                    ));
+                }
+                if !(0.0..1.0).contains(&p) {
+                    return Err(ExpError::config(field, "a probability in [0, 1)", p));
+                }
+            }
             if !(f.lr.is_finite() && f.lr > 0.0) {
                 return Err(ExpError::config(
                     format!("models.{name}.lr"),
@@ -358,6 +377,35 @@ lr = 1e-3
             .unwrap_err()
             .to_string();
         assert!(e.contains("protocol.edge_type_patience"), "{e}");
+    }
+
+    #[test]
+    fn supervised_encoder_dropout_is_checked_naming_the_field() {
+        let nri =
+            tiny_toml() + "[models.nri-rnn]\nhidden = 8\nepochs = 1\nbatch_size = 8\nlr = 1e-3\n";
+        let ok = nri.clone() + "supervised_encoder_dropout = 0.5\n";
+        let p = Profile::from_toml(&ok, Path::new("unit.toml")).unwrap();
+        let f = p.family(ModelKind::NriRnn).unwrap();
+        assert_eq!(f.supervised_encoder_dropout, Some(0.5));
+        assert_eq!(
+            Profile::from_toml(&p.to_toml().unwrap(), Path::new("x")).unwrap(),
+            p
+        );
+        for (text, want) in [
+            (nri.clone() + "supervised_encoder_dropout = 1.0\n", "[0, 1)"),
+            (
+                tiny_toml().replace("lr = 1e-3", "lr = 1e-3\nsupervised_encoder_dropout = 0.5"),
+                "only in an NRI family",
+            ),
+        ] {
+            let e = Profile::from_toml(&text, Path::new("t.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("supervised_encoder_dropout") && e.contains(want),
+                "{e}"
+            );
+        }
     }
 
     #[test]

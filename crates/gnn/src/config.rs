@@ -66,8 +66,14 @@ pub struct NriConfig {
     pub variance: f64,
     /// Prior edge-type probabilities for the KL term (`None` = uniform).
     pub prior: Option<Vec<f64>>,
-    /// Dropout of encoder and decoder.
+    /// Dropout of encoder and decoder (the reference's `do_prob`), unless
+    /// [`encoder_dropout`](Self::encoder_dropout) sets the encoder's own.
     pub dropout: f64,
+    /// Dropout of the encoder when it differs from the decoder's (`None`: [`dropout`](Self::dropout)).
+    /// The thesis trains its supervised encoder with dropout 0.5 (§5.3.3); with
+    /// [`Supervision::Supervised`] the decoder runs on the ground-truth graph, so encoder dropout
+    /// only regularises the edge classifier and leaves the decoder's training untouched.
+    pub encoder_dropout: Option<f64>,
     /// What trains what.
     pub supervision: Supervision,
     /// RNN message normalisation.
@@ -95,6 +101,7 @@ impl Default for NriConfig {
             variance: 5e-5,
             prior: None,
             dropout: 0.0,
+            encoder_dropout: None,
             supervision: Supervision::Unsupervised,
             agg_norm: AggNorm::FeatureDim,
             init_seed: 0,
@@ -139,6 +146,11 @@ impl NriConfig {
                 "a probability in [0, 1)",
             );
         }
+        if let Some(p) = self.encoder_dropout
+            && !(0.0..1.0).contains(&p)
+        {
+            return bad("encoder_dropout", p.to_string(), "a probability in [0, 1)");
+        }
         if let Some(p) = &self.prior {
             let sum: f64 = p.iter().sum();
             if p.len() != self.edge_types
@@ -153,6 +165,12 @@ impl NriConfig {
             }
         }
         Ok(())
+    }
+
+    /// The encoder's dropout probability: [`encoder_dropout`](Self::encoder_dropout) if set,
+    /// else [`dropout`](Self::dropout).
+    pub fn encoder_dropout_p(&self) -> f64 {
+        self.encoder_dropout.unwrap_or(self.dropout)
     }
 
     /// The model's report name: `nri-mlp` or `nri-rnn`.

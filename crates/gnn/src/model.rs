@@ -227,7 +227,7 @@ impl Nri {
             dims.encoder_frames * d,
             config.encoder_hidden,
             config.edge_types,
-            config.dropout,
+            config.encoder_dropout_p(),
             config.factor,
             &mut rng,
         )?;
@@ -485,7 +485,7 @@ impl Nri {
         b: &Prepared<T>,
     ) -> Var {
         if let Some(g) = &b.enc_groups
-            && (!s.training() || (g.uniform && self.config.dropout == 0.0))
+            && (!s.training() || (g.uniform && self.config.encoder_dropout_p() == 0.0))
         {
             let x = s.tape.constant_from(&g.enc_x);
             let lg = self.encoder.forward(s, p, x, &g.graph);

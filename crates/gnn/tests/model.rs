@@ -832,3 +832,60 @@ fn springs_windows_per_trajectory_matches_the_window_spec() {
     let windows = cfg.window_spec().windows(&set).unwrap();
     assert_eq!(windows.len(), smg_gnn::springs::WINDOWS_PER_TRAJECTORY);
 }
+
+#[test]
+fn encoder_dropout_regularises_only_the_encoder_of_the_supervised_model() {
+    // Supervised: the decoder runs on the ground-truth graph, so dropout in the encoder alone
+    // changes the encoder's (cross-entropy) gradients and leaves every decoder gradient as it
+    // is without it.
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 1,
+        encoder_frames: 3,
+    };
+    for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
+        let base = NriConfig {
+            dropout: 0.0,
+            ..tiny(dec, Supervision::Supervised, 2, false)
+        };
+        let with = NriConfig {
+            encoder_dropout: Some(0.5),
+            ..base.clone()
+        };
+        assert_eq!(with.encoder_dropout_p(), 0.5);
+        assert_eq!(base.encoder_dropout_p(), 0.0);
+        let a = Nri::new(base, dims).unwrap();
+        let b = Nri::new(with, dims).unwrap();
+        let (inp, target) = input(3, 3, 2, 2, 2, 1, Some(3), 6);
+        let pa = a.store.cast::<f64>();
+        let pb = b.store.cast::<f64>();
+        let (_, ga) = loss_and_grads(&a, &pa, &smg_gnn::testing::prepare(&a, &inp, &target));
+        let (_, gb) = loss_and_grads(&b, &pb, &smg_gnn::testing::prepare(&b, &inp, &target));
+        let (mut enc_differs, mut dec_checked) = (false, 0);
+        for (i, id) in a.store.param_ids().enumerate() {
+            let name = a.store.name(id);
+            if name.starts_with("encoder") {
+                enc_differs |= ga[i] != gb[i];
+            } else {
+                assert_eq!(ga[i], gb[i], "{dec:?}: {name}");
+                dec_checked += 1;
+            }
+        }
+        assert!(
+            enc_differs,
+            "{dec:?}: encoder dropout changed no encoder gradient"
+        );
+        assert!(dec_checked > 0);
+        // Evaluation ignores dropout: the same inferred graph.
+        assert_eq!(
+            a.infer_graph(&inp).unwrap().probs,
+            b.infer_graph(&inp).unwrap().probs
+        );
+    }
+    let bad = NriConfig {
+        encoder_dropout: Some(1.0),
+        ..NriConfig::default()
+    };
+    let e = bad.validate().unwrap_err().to_string();
+    assert!(e.contains("encoder_dropout"), "{e}");
+}
