@@ -95,6 +95,11 @@ fn is_record(name: &str) -> bool {
 /// The epochs a training checkpoint records, after checking its header, length and checksum
 /// (a torn or foreign file is an error naming it).
 fn checkpoint_epoch(path: &Path) -> anyhow::Result<usize> {
+    Ok(read_checkpoint(path)?.epoch)
+}
+
+/// Reads and fully checks a training checkpoint (see [`checkpoint_epoch`]).
+fn read_checkpoint(path: &Path) -> anyhow::Result<smg_nn::Checkpoint> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     // The architecture hash sits after the magic and the format version; decoding with the
     // file's own hash checks everything else (magic, version, length, checksum, payload).
@@ -103,9 +108,43 @@ fn checkpoint_epoch(path: &Path) -> anyhow::Result<usize> {
         .and_then(|b| <[u8; 8]>::try_from(b).ok())
         .map(u64::from_le_bytes)
         .with_context(|| format!("{}: too short for a checkpoint", path.display()))?;
-    let ck = smg_nn::Checkpoint::from_bytes(&bytes, arch, path)
-        .with_context(|| format!("{} is not a complete checkpoint", path.display()))?;
-    Ok(ck.epoch)
+    smg_nn::Checkpoint::from_bytes(&bytes, arch, path)
+        .with_context(|| format!("{} is not a complete checkpoint", path.display()))
+}
+
+/// One line of `archive status` for a cell directory: how far it is and, for a cell in
+/// training, what its checkpoint says about early stopping and when it was written.
+pub fn describe(dir: &Path, now: std::time::SystemTime) -> anyhow::Result<String> {
+    if dir.join("trained.json").is_file() {
+        return Ok("finished".into());
+    }
+    let path = dir.join("model").join(TRAIN_CHECKPOINT);
+    if !path.is_file() {
+        return Ok("not started".into());
+    }
+    let ck = read_checkpoint(&path)?;
+    let mut line = format!("training, {} epochs done", ck.epoch);
+    if let Some(t) = &ck.train
+        && let Some(b) = t.best_epoch
+    {
+        line.push_str(&format!(
+            "; best epoch {} (validation {:.4e}), {} since",
+            b + 1,
+            t.best_valid,
+            t.bad_epochs
+        ));
+    }
+    let age = std::fs::metadata(&path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| now.duration_since(t).ok());
+    if let Some(a) = age {
+        line.push_str(&format!(
+            "; checkpoint written {} min ago",
+            a.as_secs() / 60
+        ));
+    }
+    Ok(line)
 }
 
 /// How far the cell directory `dir` is.
@@ -821,5 +860,57 @@ mod tests {
             restore(&arch.path().join("none"), run.path()).unwrap_err()
         );
         assert!(err.contains("no archived cells"), "{err}");
+    }
+
+    #[test]
+    fn status_describes_finished_training_and_unstarted_cells() {
+        let run = tempfile::tempdir().unwrap();
+        let cells = run_dir(run.path());
+        let now = std::time::SystemTime::now() + std::time::Duration::from_secs(180);
+        let lines: Vec<String> = cells
+            .iter()
+            .map(|c| describe(&run.path().join(&c.rel), now).unwrap())
+            .collect();
+        assert_eq!(lines[0], "finished");
+        assert!(
+            lines[1].starts_with("training, 5 epochs done;") && lines[1].ends_with("3 min ago"),
+            "{}",
+            lines[1]
+        );
+        assert_eq!(lines[2], "not started");
+        // With the training loop's state: the best epoch (1-based) and the epochs since.
+        let dir = run.path().join("cells/nri/seed0-dddddddddddddddd");
+        let ck = smg_nn::Checkpoint {
+            epoch: 9,
+            tensors: Vec::new(),
+            optimizer: None,
+            train: Some(smg_nn::TrainState {
+                epochs_done: 9,
+                train_losses: vec![1.0; 9],
+                valid_losses: vec![1.0; 9],
+                best_valid: 0.25,
+                best_epoch: Some(6),
+                bad_epochs: 2,
+                stopped: false,
+                best: Vec::new(),
+            }),
+        };
+        std::fs::create_dir_all(dir.join("model")).unwrap();
+        ck.save(&dir.join("model").join(TRAIN_CHECKPOINT), 7)
+            .unwrap();
+        let line = describe(&dir, std::time::SystemTime::now()).unwrap();
+        assert!(
+            line.starts_with(
+                "training, 9 epochs done; best epoch 7 (validation 2.5000e-1), 2 since"
+            ),
+            "{line}"
+        );
+        // A torn checkpoint is an error naming the file.
+        std::fs::write(dir.join("model").join(TRAIN_CHECKPOINT), b"SMGCKPT\0torn").unwrap();
+        let e = format!(
+            "{:#}",
+            describe(&dir, std::time::SystemTime::now()).unwrap_err()
+        );
+        assert!(e.contains(TRAIN_CHECKPOINT), "{e}");
     }
 }

@@ -4,10 +4,11 @@
 //!   [--out results/]` — regenerate the data, train and evaluate every model, write the report
 //!   to `<out>/<profile>/report.md`. Resumable: rerunning skips finished cells.
 //!   `--report-only` writes the report from the finished cells alone.
-//! * `cargo xtask archive save|restore [--profile paper] [--out results/] [--archive runs/]` —
-//!   carry a run that outlives a machine (days for `paper`) in the repository: `save` copies
+//! * `cargo xtask archive save|restore|status [--profile paper] [--out results/] [--archive runs/]`
+//!   — carry a run that outlives a machine (days for `paper`) in the repository: `save` copies
 //!   finished cells' records and unfinished cells' training checkpoints into the archive,
-//!   `restore` copies them back so `experiments` resumes; see `archive.rs`.
+//!   `restore` copies them back so `experiments` resumes, `status` shows how far each cell is
+//!   in the run and in the archive; see `archive.rs`.
 //! * `cargo xtask regress [--bless]` — run the `tiny` profile and compare its metrics with
 //!   `fixtures/regression/metrics.json`; check the thesis' qualitative claims.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
@@ -142,6 +143,26 @@ enum ArchiveCmd {
         /// to the history).
         #[arg(long)]
         no_checkpoints: bool,
+    },
+    /// Show where every planned cell of a run stands, locally and in the archive: finished,
+    /// training (epochs done, best epoch and its validation loss, epochs since, age of the
+    /// checkpoint) or not started. Reads only.
+    Status {
+        /// The profile of the run (as for `experiments`).
+        #[arg(long, default_value = "paper")]
+        profile: String,
+        /// Seeds of the run (as for `experiments`; default: the profile's).
+        #[arg(long)]
+        seeds: Option<usize>,
+        /// Experiments of the run (as for `experiments`; default: all).
+        #[arg(long, num_args = 1..)]
+        only: Vec<String>,
+        /// The run's results root (<out>/<profile>/).
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// The archive root (<archive>/<profile>/).
+        #[arg(long, default_value = "runs")]
+        archive: PathBuf,
     },
     /// Copy every archived cell into --out where the archive is further along than what is
     /// there (nothing is replaced by something behind it).
@@ -571,34 +592,9 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                     dirty.join(", ")
                 );
             }
-            let opts = RunOptions {
-                out: resolve(&cwd, &out),
-                seeds,
-                only: parse_only(&only)?,
-                revision: revision(&root),
-                code,
-                progress: false,
-                jobs: None,
-                report_only: true,
-            };
-            let res = runner::run(&p, &opts).context("reading the run (as --report-only)")?;
-            let cells: Vec<archive::PlannedCell> = res
-                .cells
-                .iter()
-                .filter(|c| !c.key.is_empty())
-                .map(|c| archive::PlannedCell {
-                    label: format!("{} seed {}", c.spec.label(), c.seed_index),
-                    rel: runner::cell_dir(Path::new(""), &c.spec, c.seed_index, &c.key),
-                    state: if c.status == runner::CellStatus::Done {
-                        archive::State::Finished
-                    } else {
-                        archive::State::Unfinished
-                    },
-                })
-                .collect();
-            let from = opts.out.join(&res.profile.name);
+            let (res, cells, run) = plan(&p, &root, &cwd, seeds, &only, &out, code)?;
             let to = resolve(&cwd, &archive).join(&res.profile.name);
-            let s = archive::save(&cells, &from, &to, prune, !no_checkpoints)?;
+            let s = archive::save(&cells, &run, &to, prune, !no_checkpoints)?;
             print_summary(&s);
             let report = report::write(&res, &to).context("writing the report into the archive")?;
             let manifest = serde_json::json!({
@@ -628,6 +624,42 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        ArchiveCmd::Status {
+            profile,
+            seeds,
+            only,
+            out,
+            archive,
+        } => {
+            let (p, _) = load_profile(&root, &profile)?;
+            let code = code_versions(&root);
+            if code.values().any(|v| v.contains("+dirty")) {
+                eprintln!(
+                    "note: uncommitted changes to keyed code: the keys below are this working \
+                     tree's, which no run of a commit has (see `cargo xtask code-versions`)"
+                );
+            }
+            let (res, cells, run) = plan(&p, &root, &cwd, seeds, &only, &out, code)?;
+            let arch = resolve(&cwd, &archive).join(&res.profile.name);
+            let now = std::time::SystemTime::now();
+            let mut finished = 0;
+            for c in &cells {
+                let here = archive::describe(&run.join(&c.rel), now)
+                    .unwrap_or_else(|e| format!("unreadable: {e:#}"));
+                let there = archive::describe(&arch.join(&c.rel), now)
+                    .unwrap_or_else(|e| format!("unreadable: {e:#}"));
+                finished += usize::from(c.state == archive::State::Finished);
+                println!("{}\n    run:     {here}\n    archive: {there}", c.label);
+            }
+            println!(
+                "{}: {finished} of {} cells finished (run {}, archive {})",
+                res.profile.name,
+                cells.len(),
+                run.display(),
+                arch.display()
+            );
+            Ok(())
+        }
         ArchiveCmd::Restore {
             profile,
             out,
@@ -650,6 +682,46 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// The plan of a run as `--report-only` reads it: its results, its keyed cells and the run's
+/// profile root (`<out>/<profile>/`).
+fn plan(
+    p: &Profile,
+    root: &Path,
+    cwd: &Path,
+    seeds: Option<usize>,
+    only: &[String],
+    out: &Path,
+    code: BTreeMap<String, String>,
+) -> anyhow::Result<(runner::RunResults, Vec<archive::PlannedCell>, PathBuf)> {
+    let opts = RunOptions {
+        out: resolve(cwd, out),
+        seeds,
+        only: parse_only(only)?,
+        revision: revision(root),
+        code,
+        progress: false,
+        jobs: None,
+        report_only: true,
+    };
+    let res = runner::run(p, &opts).context("reading the run (as --report-only)")?;
+    let cells: Vec<archive::PlannedCell> = res
+        .cells
+        .iter()
+        .filter(|c| !c.key.is_empty())
+        .map(|c| archive::PlannedCell {
+            label: format!("{} seed {}", c.spec.label(), c.seed_index),
+            rel: runner::cell_dir(Path::new(""), &c.spec, c.seed_index, &c.key),
+            state: if c.status == runner::CellStatus::Done {
+                archive::State::Finished
+            } else {
+                archive::State::Unfinished
+            },
+        })
+        .collect();
+    let run = opts.out.join(&res.profile.name);
+    Ok((res, cells, run))
 }
 
 fn parse_only(only: &[String]) -> anyhow::Result<Vec<Experiment>> {
