@@ -107,6 +107,23 @@ enum Cmd {
     },
 }
 
+/// Which run an archive command reads (the options `experiments` ran it with).
+#[derive(Debug, clap::Args)]
+struct RunSel {
+    /// The profile of the run (as for `experiments`).
+    #[arg(long, default_value = "paper")]
+    profile: String,
+    /// Seeds of the run (as for `experiments`; default: the profile's).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Experiments of the run (as for `experiments`; default: all).
+    #[arg(long, num_args = 1..)]
+    only: Vec<String>,
+    /// The run's results root (<out>/<profile>/).
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
+}
+
 #[derive(Debug, Subcommand)]
 enum ArchiveCmd {
     /// Copy into --archive the records of every finished cell and the training checkpoint of
@@ -119,18 +136,8 @@ enum ArchiveCmd {
     /// carry its latest epoch. Refuses to run from a checkout with uncommitted changes to the
     /// keyed code (no commit could reproduce such cells' keys).
     Save {
-        /// The profile of the run (as for `experiments`).
-        #[arg(long, default_value = "paper")]
-        profile: String,
-        /// Seeds of the run (as for `experiments`; default: the profile's).
-        #[arg(long)]
-        seeds: Option<usize>,
-        /// Experiments of the run (as for `experiments`; default: all).
-        #[arg(long, num_args = 1..)]
-        only: Vec<String>,
-        /// The run's results root (<out>/<profile>/).
-        #[arg(long, default_value = "results")]
-        out: PathBuf,
+        #[command(flatten)]
+        run: RunSel,
         /// The archive root (<archive>/<profile>/), committed with the code.
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
@@ -148,18 +155,8 @@ enum ArchiveCmd {
     /// training (epochs done, best epoch and its validation loss, epochs since, age of the
     /// checkpoint) or not started. Reads only.
     Status {
-        /// The profile of the run (as for `experiments`).
-        #[arg(long, default_value = "paper")]
-        profile: String,
-        /// Seeds of the run (as for `experiments`; default: the profile's).
-        #[arg(long)]
-        seeds: Option<usize>,
-        /// Experiments of the run (as for `experiments`; default: all).
-        #[arg(long, num_args = 1..)]
-        only: Vec<String>,
-        /// The run's results root (<out>/<profile>/).
-        #[arg(long, default_value = "results")]
-        out: PathBuf,
+        #[command(flatten)]
+        run: RunSel,
         /// The archive root (<archive>/<profile>/).
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
@@ -570,15 +567,12 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
     let cwd = std::env::current_dir().context("reading the current directory")?;
     match action {
         ArchiveCmd::Save {
-            profile,
-            seeds,
-            only,
-            out,
+            run: sel,
             archive,
             prune,
             no_checkpoints,
         } => {
-            let (p, _) = load_profile(&root, &profile)?;
+            let (p, _) = load_profile(&root, &sel.profile)?;
             let code = code_versions(&root);
             let dirty: Vec<&str> = code
                 .iter()
@@ -592,7 +586,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                     dirty.join(", ")
                 );
             }
-            let (res, cells, run) = plan(&p, &root, &cwd, seeds, &only, &out, code)?;
+            let (res, cells, run) = plan(&p, &root, &cwd, &sel, code)?;
             let to = resolve(&cwd, &archive).join(&res.profile.name);
             let s = archive::save(&cells, &run, &to, prune, !no_checkpoints)?;
             print_summary(&s);
@@ -624,14 +618,8 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        ArchiveCmd::Status {
-            profile,
-            seeds,
-            only,
-            out,
-            archive,
-        } => {
-            let (p, _) = load_profile(&root, &profile)?;
+        ArchiveCmd::Status { run: sel, archive } => {
+            let (p, _) = load_profile(&root, &sel.profile)?;
             let code = code_versions(&root);
             if code.values().any(|v| v.contains("+dirty")) {
                 eprintln!(
@@ -639,7 +627,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                      tree's, which no run of a commit has (see `cargo xtask code-versions`)"
                 );
             }
-            let (res, cells, run) = plan(&p, &root, &cwd, seeds, &only, &out, code)?;
+            let (res, cells, run) = plan(&p, &root, &cwd, &sel, code)?;
             let arch = resolve(&cwd, &archive).join(&res.profile.name);
             let now = std::time::SystemTime::now();
             let mut finished = 0;
@@ -690,15 +678,13 @@ fn plan(
     p: &Profile,
     root: &Path,
     cwd: &Path,
-    seeds: Option<usize>,
-    only: &[String],
-    out: &Path,
+    sel: &RunSel,
     code: BTreeMap<String, String>,
 ) -> anyhow::Result<(runner::RunResults, Vec<archive::PlannedCell>, PathBuf)> {
     let opts = RunOptions {
-        out: resolve(cwd, out),
-        seeds,
-        only: parse_only(only)?,
+        out: resolve(cwd, &sel.out),
+        seeds: sel.seeds,
+        only: parse_only(&sel.only)?,
         revision: revision(root),
         code,
         progress: false,
