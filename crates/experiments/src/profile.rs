@@ -294,6 +294,19 @@ impl Profile {
                 if !(0.0..1.0).contains(&p) {
                     return Err(ExpError::config(field, "a probability in [0, 1)", p));
                 }
+                let in_extra = f
+                    .extra
+                    .get("model")
+                    .and_then(|m| m.get("encoder_dropout"))
+                    .is_some();
+                if in_extra {
+                    return Err(ExpError::config(
+                        field,
+                        "not together with extra.model.encoder_dropout (which sets every row's; \
+                         set one of the two)",
+                        p,
+                    ));
+                }
             }
             if !(f.lr.is_finite() && f.lr > 0.0) {
                 return Err(ExpError::config(
@@ -396,6 +409,10 @@ lr = 1e-3
             (
                 tiny_toml().replace("lr = 1e-3", "lr = 1e-3\nsupervised_encoder_dropout = 0.5"),
                 "only in an NRI family",
+            ),
+            (
+                ok.clone() + "[models.nri-rnn.extra.model]\nencoder_dropout = 0.1\n",
+                "not together with extra.model.encoder_dropout",
             ),
         ] {
             let e = Profile::from_toml(&text, Path::new("t.toml"))

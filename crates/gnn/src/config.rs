@@ -73,6 +73,9 @@ pub struct NriConfig {
     /// The thesis trains its supervised encoder with dropout 0.5 (§5.3.3); with
     /// [`Supervision::Supervised`] the decoder runs on the ground-truth graph, so encoder dropout
     /// only regularises the edge classifier and leaves the decoder's training untouched.
+    /// Left out of the serialised configuration when `None`, so that models saved before the
+    /// field existed keep their architecture hash and load.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub encoder_dropout: Option<f64>,
     /// What trains what.
     pub supervision: Supervision,

@@ -882,6 +882,18 @@ fn encoder_dropout_regularises_only_the_encoder_of_the_supervised_model() {
             b.infer_graph(&inp).unwrap().probs
         );
     }
+    // Unset, the field is not serialised: the configuration (and so the architecture hash of
+    // every model saved before the field existed) is unchanged.
+    let json = serde_json::to_string(&NriConfig::default()).unwrap();
+    assert!(!json.contains("encoder_dropout"), "{json}");
+    let set = NriConfig {
+        encoder_dropout: Some(0.5),
+        ..NriConfig::default()
+    };
+    let back: NriConfig = serde_json::from_str(&serde_json::to_string(&set).unwrap()).unwrap();
+    assert_eq!(back, set);
+    let old: NriConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(old.encoder_dropout, None);
     let bad = NriConfig {
         encoder_dropout: Some(1.0),
         ..NriConfig::default()
