@@ -43,6 +43,17 @@ pub struct PlannedCell {
     pub rel: PathBuf,
     /// Its state in the local run.
     pub state: State,
+    /// Its early-stopping patience (`None`: untrained, or trains every epoch).
+    pub patience: Option<usize>,
+}
+
+/// `1 epoch`, `5 epochs`.
+fn epochs(n: usize) -> String {
+    if n == 1 {
+        "1 epoch".into()
+    } else {
+        format!("{n} epochs")
+    }
 }
 
 /// How far a cell directory is: finished, training at some epoch, or nothing yet.
@@ -57,7 +68,7 @@ impl std::fmt::Display for Progress {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Progress::Nothing => write!(f, "not started"),
-            Progress::Epoch(e) => write!(f, "training, {e} epochs done"),
+            Progress::Epoch(e) => write!(f, "training, {} done", epochs(*e)),
             Progress::Finished => write!(f, "finished"),
         }
     }
@@ -112,27 +123,51 @@ fn read_checkpoint(path: &Path) -> anyhow::Result<smg_nn::Checkpoint> {
         .with_context(|| format!("{} is not a complete checkpoint", path.display()))
 }
 
-/// One line of `archive status` for a cell directory: how far it is and, for a cell in
-/// training, what its checkpoint says about early stopping and when it was written.
-pub fn describe(dir: &Path, now: std::time::SystemTime) -> anyhow::Result<String> {
-    if dir.join("trained.json").is_file() {
+/// One line of `archive status` for a cell directory. `verdict` is the runner's (the run's
+/// side; `None` for the archive, where a cell counts as finished when it holds its records and
+/// no model): finished, trained with evaluations pending, not started, or for a cell in
+/// training its checkpoint's epochs, best epoch and epochs without improvement against
+/// `patience`, and the checkpoint's age.
+pub fn describe(
+    dir: &Path,
+    now: std::time::SystemTime,
+    verdict: Option<State>,
+    patience: Option<usize>,
+) -> anyhow::Result<String> {
+    if verdict == Some(State::Finished) {
         return Ok("finished".into());
+    }
+    if dir.join("trained.json").is_file() {
+        let pending = verdict == Some(State::Unfinished) || dir.join("model").is_dir();
+        return Ok(if pending {
+            "trained, evaluations pending".into()
+        } else {
+            "finished".into()
+        });
     }
     let path = dir.join("model").join(TRAIN_CHECKPOINT);
     if !path.is_file() {
         return Ok("not started".into());
     }
     let ck = read_checkpoint(&path)?;
-    let mut line = format!("training, {} epochs done", ck.epoch);
+    let stopped = ck.train.as_ref().is_some_and(|t| t.stopped);
+    let mut line = if stopped {
+        format!("stopped early after {}, not yet recorded", epochs(ck.epoch))
+    } else {
+        format!("training, {} done", epochs(ck.epoch))
+    };
     if let Some(t) = &ck.train
         && let Some(b) = t.best_epoch
     {
         line.push_str(&format!(
-            "; best epoch {} (validation {:.4e}), {} since",
+            "; best epoch {} (validation {:.4e}), {} without improvement",
             b + 1,
             t.best_valid,
             t.bad_epochs
         ));
+        if let Some(p) = patience {
+            line.push_str(&format!(" (patience {p})"));
+        }
     }
     let age = std::fs::metadata(&path)
         .and_then(|m| m.modified())
@@ -404,13 +439,12 @@ fn save_cell(c: &PlannedCell, run: &Path, archive: &Path, s: &mut Summary) -> an
     Ok(())
 }
 
-fn prune_and_list(
+/// The archived cell directories that are not the plan's: superseded (a planned model and
+/// seed under another key) and unplanned (no planned cell of that model and seed). Reads only.
+pub fn other_keys(
     cells: &[PlannedCell],
     archive: &Path,
-    prune: bool,
-    s: &mut Summary,
-) -> anyhow::Result<()> {
-    // Superseded: an archived directory of a planned (model, seed) under another key.
+) -> anyhow::Result<(Vec<PathBuf>, Vec<PathBuf>)> {
     let planned: BTreeMap<(PathBuf, String), &Path> = cells
         .iter()
         .filter_map(|c| {
@@ -420,6 +454,7 @@ fn prune_and_list(
             Some(((slug, seed), c.rel.as_path()))
         })
         .collect();
+    let (mut superseded, mut unplanned) = (Vec::new(), Vec::new());
     let cells_dir = archive.join("cells");
     if cells_dir.is_dir() {
         for slug in read_dirs(&cells_dir)? {
@@ -430,18 +465,32 @@ fn prune_and_list(
                     .and_then(|seed| planned.get(&(Path::new("cells").join(&slug), seed.into())));
                 match planned_here {
                     Some(p) if *p == rel => {}
-                    Some(_) => {
-                        if prune {
-                            let p = archive.join(&rel);
-                            std::fs::remove_dir_all(&p)
-                                .with_context(|| format!("removing {}", p.display()))?;
-                        }
-                        s.superseded.push(rel);
-                    }
-                    None => s.unplanned.push(rel),
+                    Some(_) => superseded.push(rel),
+                    None => unplanned.push(rel),
                 }
             }
         }
+    }
+    Ok((superseded, unplanned))
+}
+
+fn prune_and_list(
+    cells: &[PlannedCell],
+    archive: &Path,
+    prune: bool,
+    s: &mut Summary,
+) -> anyhow::Result<()> {
+    let (superseded, unplanned) = other_keys(cells, archive)?;
+    if prune {
+        for rel in &superseded {
+            let p = archive.join(rel);
+            std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    s.superseded.extend(superseded);
+    s.unplanned.extend(unplanned);
+    let cells_dir = archive.join("cells");
+    if cells_dir.is_dir() {
         remove_empty_dirs(&cells_dir)?;
     }
     for c in cells {
@@ -542,6 +591,7 @@ mod tests {
             label: label.into(),
             rel: rel.into(),
             state,
+            patience: Some(5),
         };
         vec![
             cell(
@@ -867,9 +917,10 @@ mod tests {
         let run = tempfile::tempdir().unwrap();
         let cells = run_dir(run.path());
         let now = std::time::SystemTime::now() + std::time::Duration::from_secs(180);
+        // The run's side, with the runner's verdicts.
         let lines: Vec<String> = cells
             .iter()
-            .map(|c| describe(&run.path().join(&c.rel), now).unwrap())
+            .map(|c| describe(&run.path().join(&c.rel), now, Some(c.state), c.patience).unwrap())
             .collect();
         assert_eq!(lines[0], "finished");
         assert!(
@@ -878,39 +929,75 @@ mod tests {
             lines[1]
         );
         assert_eq!(lines[2], "not started");
-        // With the training loop's state: the best epoch (1-based) and the epochs since.
+        // Trained but not evaluated everywhere (the runner says unfinished).
+        let done = run.path().join(&cells[0].rel);
+        let pending = describe(&done, now, Some(State::Unfinished), None).unwrap();
+        assert_eq!(pending, "trained, evaluations pending");
+        // The archive's side: records without a model are finished, with one pending.
+        assert_eq!(describe(&done, now, None, None).unwrap(), pending);
+        std::fs::remove_dir_all(done.join("model")).unwrap();
+        assert_eq!(describe(&done, now, None, None).unwrap(), "finished");
+        // With the training loop's state: the best epoch (1-based), the epochs since, patience.
         let dir = run.path().join("cells/nri/seed0-dddddddddddddddd");
-        let ck = smg_nn::Checkpoint {
-            epoch: 9,
-            tensors: Vec::new(),
-            optimizer: None,
-            train: Some(smg_nn::TrainState {
-                epochs_done: 9,
-                train_losses: vec![1.0; 9],
-                valid_losses: vec![1.0; 9],
-                best_valid: 0.25,
-                best_epoch: Some(6),
-                bad_epochs: 2,
-                stopped: false,
-                best: Vec::new(),
-            }),
+        let state = smg_nn::TrainState {
+            epochs_done: 9,
+            train_losses: vec![1.0; 9],
+            valid_losses: vec![1.0; 9],
+            best_valid: 0.25,
+            best_epoch: Some(6),
+            bad_epochs: 2,
+            stopped: false,
+            best: Vec::new(),
         };
-        std::fs::create_dir_all(dir.join("model")).unwrap();
-        ck.save(&dir.join("model").join(TRAIN_CHECKPOINT), 7)
-            .unwrap();
-        let line = describe(&dir, std::time::SystemTime::now()).unwrap();
+        let save = |t: smg_nn::TrainState| {
+            let ck = smg_nn::Checkpoint {
+                epoch: t.epochs_done,
+                tensors: Vec::new(),
+                optimizer: None,
+                train: Some(t),
+            };
+            std::fs::create_dir_all(dir.join("model")).unwrap();
+            ck.save(&dir.join("model").join(TRAIN_CHECKPOINT), 7)
+                .unwrap();
+        };
+        save(state.clone());
+        let line = describe(&dir, now, Some(State::Unfinished), Some(5)).unwrap();
         assert!(
             line.starts_with(
-                "training, 9 epochs done; best epoch 7 (validation 2.5000e-1), 2 since"
+                "training, 9 epochs done; best epoch 7 (validation 2.5000e-1), \
+                 2 without improvement (patience 5); checkpoint written"
             ),
+            "{line}"
+        );
+        save(smg_nn::TrainState {
+            epochs_done: 12,
+            bad_epochs: 5,
+            stopped: true,
+            ..state
+        });
+        let line = describe(&dir, now, Some(State::Unfinished), Some(5)).unwrap();
+        assert!(
+            line.starts_with("stopped early after 12 epochs, not yet recorded; best epoch 7"),
             "{line}"
         );
         // A torn checkpoint is an error naming the file.
         std::fs::write(dir.join("model").join(TRAIN_CHECKPOINT), b"SMGCKPT\0torn").unwrap();
-        let e = format!(
-            "{:#}",
-            describe(&dir, std::time::SystemTime::now()).unwrap_err()
-        );
+        let e = format!("{:#}", describe(&dir, now, None, None).unwrap_err());
         assert!(e.contains(TRAIN_CHECKPOINT), "{e}");
+    }
+
+    #[test]
+    fn other_keys_lists_superseded_and_unplanned_without_touching_anything() {
+        let arch = tempfile::tempdir().unwrap();
+        let cells = run_dir(arch.path());
+        let old = arch.path().join("cells/nri/seed0-eeeeeeeeeeeeeeee");
+        write(&old.join("cell.json"), "{}");
+        let foreign = arch.path().join("cells/gru/seed0-ffffffffffffffff");
+        write(&foreign.join("cell.json"), "{}");
+        std::fs::create_dir_all(arch.path().join("cells/empty")).unwrap();
+        let (sup, unpl) = other_keys(&cells, arch.path()).unwrap();
+        assert_eq!(sup, [PathBuf::from("cells/nri/seed0-eeeeeeeeeeeeeeee")]);
+        assert_eq!(unpl, [PathBuf::from("cells/gru/seed0-ffffffffffffffff")]);
+        assert!(old.is_dir() && foreign.is_dir() && arch.path().join("cells/empty").is_dir());
     }
 }

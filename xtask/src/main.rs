@@ -632,9 +632,9 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             let now = std::time::SystemTime::now();
             let mut finished = 0;
             for c in &cells {
-                let here = archive::describe(&run.join(&c.rel), now)
+                let here = archive::describe(&run.join(&c.rel), now, Some(c.state), c.patience)
                     .unwrap_or_else(|e| format!("unreadable: {e:#}"));
-                let there = archive::describe(&arch.join(&c.rel), now)
+                let there = archive::describe(&arch.join(&c.rel), now, None, c.patience)
                     .unwrap_or_else(|e| format!("unreadable: {e:#}"));
                 finished += usize::from(c.state == archive::State::Finished);
                 println!("{}\n    run:     {here}\n    archive: {there}", c.label);
@@ -646,6 +646,36 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 run.display(),
                 arch.display()
             );
+            // Archived cells under other keys: why the archive may look empty.
+            let (superseded, unplanned) = archive::other_keys(&cells, &arch)?;
+            if !superseded.is_empty() || !unplanned.is_empty() {
+                println!(
+                    "the archive also holds {} cell(s) of these models and seeds under other keys \
+                     (other code versions or profile settings; `archive save --prune` removes \
+                     them) and {} outside this plan",
+                    superseded.len(),
+                    unplanned.len()
+                );
+            }
+            let manifest = arch.join(archive::MANIFEST);
+            if let Ok(text) = std::fs::read_to_string(&manifest)
+                && let Ok(m) = serde_json::from_str::<serde_json::Value>(&text)
+            {
+                let differ: Vec<String> = res
+                    .code
+                    .iter()
+                    .filter(|(k, v)| m["code"][k.as_str()].as_str() != Some(v.as_str()))
+                    .map(|(k, _)| k.clone())
+                    .collect();
+                if !differ.is_empty() {
+                    println!(
+                        "the archive was saved at revision {} with other versions of: {} \
+                         (`cargo xtask code-versions`)",
+                        m["revision"].as_str().unwrap_or("?"),
+                        differ.join(", ")
+                    );
+                }
+            }
             Ok(())
         }
         ArchiveCmd::Restore {
@@ -699,6 +729,13 @@ fn plan(
         .map(|c| archive::PlannedCell {
             label: format!("{} seed {}", c.spec.label(), c.seed_index),
             rel: runner::cell_dir(Path::new(""), &c.spec, c.seed_index, &c.key),
+            patience: if c.spec.kind.is_trained() {
+                c.spec
+                    .patience
+                    .or_else(|| p.family(c.spec.kind).ok().and_then(|f| f.patience))
+            } else {
+                None
+            },
             state: if c.status == runner::CellStatus::Done {
                 archive::State::Finished
             } else {
