@@ -73,13 +73,16 @@ enum Cmd {
         report_only: bool,
     },
     /// Carry a long run across machines: copy its progress into a directory committed with
-    /// the code (`save`), or back into a results directory to resume it (`restore`).
+    /// the code (`save`), back into a results directory to resume it (`restore`), or show
+    /// how far each cell is (`status`).
     ///
     /// Typical use for the `paper` profile, which takes days on 2 cores: on a new machine
     /// `cargo xtask archive restore --profile paper`, then `cargo xtask experiments --profile
     /// paper`; before the machine goes away stop (or pause) the run, `cargo xtask archive
-    /// save --profile paper` and commit `runs/`. Neither command replaces anything with
-    /// something behind it (training is deterministic, so a later epoch is further along).
+    /// save --profile paper` and commit `runs/` (`save` and `status` take the run's own
+    /// `--seeds`/`--only`, e.g. `--seeds 1` for a one-seed run). Neither command replaces
+    /// anything with something behind it (training is deterministic, so a later epoch is
+    /// further along).
     Archive {
         #[command(subcommand)]
         action: ArchiveCmd,
