@@ -500,8 +500,14 @@ fn prune_and_list(
         } else {
             Progress::Nothing
         };
-        s.archived
-            .push((c.label.clone(), c.rel.clone(), at.to_string()));
+        // A trained cell archived with its model still awaits evaluations (as `status`
+        // reports it); only one holding its records alone is finished.
+        let at = if at == Progress::Finished && dir.join("model").is_dir() {
+            "trained, evaluations pending".to_string()
+        } else {
+            at.to_string()
+        };
+        s.archived.push((c.label.clone(), c.rel.clone(), at));
     }
     Ok(())
 }
@@ -696,9 +702,19 @@ mod tests {
                 .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/eval-testset0.json"),
             "{}",
         );
+        // Trained and evaluated on one set, the runner still wanting others: archived with
+        // its model, and reported as such, not as finished.
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        assert_eq!(s.archived[1].2, "trained, evaluations pending");
+        assert!(
+            arch.path()
+                .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
+                .is_file()
+        );
         let mut finished = cells.clone();
         finished[1].state = State::Finished;
-        save(&finished, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&finished, run.path(), arch.path(), true, true).unwrap();
+        assert_eq!(s.archived[1].2, "finished");
         assert_eq!(
             files(&arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb")),
             ["cell.json", "eval-testset0.json", "trained.json"]
