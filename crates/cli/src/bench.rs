@@ -1,6 +1,6 @@
 //! `smg bench …`: performance measurements.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use smg_gnn::DecoderKind;
 use smg_gnn::bench::{TrainStepBench, train_step};
@@ -62,10 +62,50 @@ pub struct TrainStepArgs {
     pub json: bool,
 }
 
+/// Rejects sizes the benchmark cannot time as asked, naming the option.
+fn validate(a: &TrainStepArgs) -> Result<()> {
+    let counts = [
+        ("--batch", a.batch, 1),
+        ("--nodes", a.nodes, 2),
+        ("--enc-frames", a.enc_frames, 1),
+        ("--dec-frames", a.dec_frames, 2),
+        ("--enc-hidden", a.enc_hidden, 1),
+        ("--dec-hidden", a.dec_hidden, 1),
+        ("--edge-types", a.edge_types, 2),
+        ("--threads", a.threads, 1),
+        ("--steps", a.steps, 1),
+    ];
+    for (flag, value, min) in counts {
+        if value < min {
+            bail!("{flag} {value}: expected at least {min}");
+        }
+    }
+    let shards = a.shards.unwrap_or(a.threads);
+    if shards == 0 || shards > a.batch {
+        bail!(
+            "--shards {shards}: expected 1 ..= --batch {} (each shard holds whole batch items)",
+            a.batch
+        );
+    }
+    // Shards take ⌈batch / shards⌉ items each, the last the rest: that rest must not be empty,
+    // or the step would time more items than --batch.
+    let per = a.batch.div_ceil(shards);
+    if per * (shards - 1) >= a.batch {
+        bail!(
+            "--shards {shards} with --batch {}: shards of {per} items leave the last one empty; \
+             choose a batch with {shards} non-empty shards of {per} (e.g. --batch {}) or fewer shards",
+            a.batch,
+            per * (shards - 1) + 1
+        );
+    }
+    Ok(())
+}
+
 /// Runs a benchmark command.
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::TrainStep(a) => {
+            validate(&a)?;
             let b = TrainStepBench {
                 decoder: match a.model {
                     BenchModel::NriRnn => DecoderKind::Rnn,

@@ -56,7 +56,8 @@ pub struct SpringsArgs {
     /// Seed of data and training [default: 42].
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Required permutation-invariant edge accuracy [default: 0.99].
+    /// Required permutation-invariant edge accuracy, in [0, 1] (0: report only, never fail)
+    /// [default: 0.99].
     #[arg(long)]
     pub require: Option<f64>,
     /// Checkpoint file written after every epoch; rerunning with the same options (more
@@ -97,11 +98,46 @@ impl SpringsArgs {
     }
 }
 
+/// Rejects settings under which the check cannot mean anything (no test trajectory scores
+/// every labelling 0 and its complement 1), naming the option.
+fn validate(c: &SpringsCheck) -> Result<()> {
+    let counts = [
+        ("--balls", c.balls, 2),
+        ("--train", c.train, 1),
+        ("--valid", c.valid, 1),
+        ("--test", c.test, 1),
+        ("--epochs", c.epochs, 1),
+        ("--hidden", c.hidden, 1),
+        ("--shards", c.shards, 1),
+    ];
+    for (flag, value, min) in counts {
+        if value < min {
+            bail!("{flag} {value}: expected at least {min}");
+        }
+    }
+    if let Some(h) = c.decoder_hidden
+        && h == 0
+    {
+        bail!("--decoder-hidden 0: expected at least 1");
+    }
+    if !(c.lr.is_finite() && c.lr > 0.0) {
+        bail!("--lr {}: expected a finite number > 0", c.lr);
+    }
+    if !(0.0..=1.0).contains(&c.required_accuracy) {
+        bail!(
+            "--require {}: expected an accuracy in [0, 1] (0: report only)",
+            c.required_accuracy
+        );
+    }
+    Ok(())
+}
+
 /// Runs a check command; fails (exit code 1) if the check does not pass.
 pub fn run(cmd: CheckCommand) -> Result<()> {
     match cmd {
         CheckCommand::Springs(a) => {
             let c = a.settings();
+            validate(&c)?;
             eprintln!("springs check: {}", serde_json::to_string(&c)?);
             let r = springs_check_with(&c, &|e| {
                 eprintln!(
@@ -132,5 +168,30 @@ pub fn run(cmd: CheckCommand) -> Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_that_cannot_mean_anything_are_refused_by_name() {
+        assert!(validate(&SpringsCheck::default()).is_ok());
+        let bad = |f: fn(&mut SpringsCheck), flag: &str| {
+            let mut c = SpringsCheck::default();
+            f(&mut c);
+            let e = validate(&c).unwrap_err().to_string();
+            assert!(e.contains(flag), "{e}");
+        };
+        bad(|c| c.test = 0, "--test 0");
+        bad(|c| c.valid = 0, "--valid 0");
+        bad(|c| c.balls = 1, "--balls 1");
+        bad(|c| c.shards = 0, "--shards 0");
+        bad(|c| c.decoder_hidden = Some(0), "--decoder-hidden 0");
+        bad(|c| c.lr = f64::NAN, "--lr NaN");
+        bad(|c| c.required_accuracy = 2.0, "--require 2");
+        bad(|c| c.required_accuracy = f64::NAN, "--require NaN");
+        bad(|c| c.required_accuracy = -0.1, "--require -0.1");
     }
 }

@@ -10,8 +10,8 @@ use smg_experiments::standalone;
 ///
 /// Every window of every sample is rolled out HORIZON steps on the model's own predictions
 /// with the known actions, through the same metric code as `cargo xtask experiments`: MSE_k
-/// (mean over the first k steps, in the model's normalised units and in mm² when the data
-/// are positions), MSE_dist (thesis Eq. 6.2) and, for NRI models on data with edges, edge
+/// (mean over the first k steps, in the model's normalised units, and in original units² —
+/// mm² for the soft hand — when the state is a single quantity with a unit), MSE_dist (thesis Eq. 6.2) and, for NRI models on data with edges, edge
 /// accuracy and F1 with fixed labels and under the best label permutation.
 #[derive(Debug, Args)]
 pub struct EvaluateArgs {
@@ -34,7 +34,29 @@ pub struct EvaluateArgs {
 
 /// Runs `smg evaluate`.
 pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
+    if a.horizon == 0 {
+        anyhow::bail!("--horizon 0: expected at least 1");
+    }
+    let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data(&a.data, "--data")?;
+    let frames = data.dims().frames;
+    if rec.context.saturating_add(a.horizon) > frames {
+        anyhow::bail!(
+            "--horizon {}: samples of {} have {frames} frames and this model reads {} context \
+             frames before its predictions; expected at most {}",
+            a.horizon,
+            a.data.display(),
+            rec.context,
+            frames.saturating_sub(rec.context)
+        );
+    }
+    // Squared errors convert to original units only when the state is one quantity (the
+    // soft hand's positions in mm); for several (springs: position and velocity) no single
+    // unit applies.
+    let unit = match data.quantities() {
+        [q] if !q.unit.is_empty() => Some(q.unit.clone()),
+        _ => None,
+    };
     let m = standalone::evaluate(&a.checkpoint, &data, a.horizon, a.stride).with_context(|| {
         format!(
             "evaluating {} on {}",
@@ -54,6 +76,10 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         mse.insert(format!("mse_{k}"), m.mse_k(k)?.into());
     }
     let dist = m.mse_dist_k(m.horizon)?;
+    let original = match (&unit, m.mm2_factor) {
+        (Some(_), Some(f)) => Some(m.mse_k(m.horizon)? * f),
+        _ => None,
+    };
     let mut out = serde_json::json!({
         "checkpoint": a.checkpoint.display().to_string(),
         "data": a.data.display().to_string(),
@@ -63,7 +89,9 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         "per_step": m.steps.mse_k_curve(),
         "cumulative": m.steps.cumulative(),
         "mse_dist": dist,
-        "mse_mm2": m.mm2_factor.map(|f| m.mse_k(m.horizon).map(|v| v * f)).transpose()?,
+        "mse_original_units": original,
+        "original_unit": unit.as_ref().map(|u| format!("{u}²")),
+        "mse_mm2": if unit.as_deref() == Some("mm") { original } else { None },
     });
     if let Some(e) = &m.edges
         && let Some(o) = out.as_object_mut()
@@ -89,8 +117,8 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
     if let Some(d) = dist {
         println!("MSE_dist,{} {d:.4e}", m.horizon);
     }
-    if let Some(f) = m.mm2_factor {
-        println!("MSE_{} [mm²] {:.4}", m.horizon, m.mse_k(m.horizon)? * f);
+    if let (Some(u), Some(v)) = (&unit, original) {
+        println!("MSE_{} [{u}²] {v:.4}", m.horizon);
     }
     if let Some(e) = &m.edges {
         let f = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.4}"));

@@ -10,7 +10,8 @@ use smg_experiments::standalone;
 ///
 /// Edges are in NRI order: edge e = (i, j), i ≠ j, row-major, receiver i, sender j. The JSON
 /// output holds `probs` [E][K], the most probable type per edge, and the N × N matrix of
-/// those types (`matrix[i][j]`: receiver i, sender j).
+/// those types (`matrix[i][j]`: receiver i, sender j), and `present` [N], the sample's node
+/// mask (edges of an absent node carry no information; the text output shows them as `-`).
 #[derive(Debug, Args)]
 pub struct InferGraphArgs {
     /// Model directory (an nri-mlp or nri-rnn written by `smg train`).
@@ -29,7 +30,36 @@ pub struct InferGraphArgs {
 
 /// Runs `smg infer-graph`.
 pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
+    let rec = crate::train::model_record(&a.checkpoint)?;
+    if !rec.spec.kind.is_nri() {
+        anyhow::bail!(
+            "--checkpoint {}: a {} model infers no graph; expected a graph-inferring model (nri-mlp, nri-rnn)",
+            a.checkpoint.display(),
+            rec.spec.kind.name()
+        );
+    }
     let data = crate::train::load_data(&a.data, "--data")?;
+    let frames = data.dims().frames;
+    if frames <= rec.context {
+        anyhow::bail!(
+            "--data {}: samples of {frames} frames; this model was trained with {} context \
+             frames (its encoder sees frames 0 .. {}) and reads one window of {} frames",
+            a.data.display(),
+            rec.context,
+            rec.encoder_frames,
+            rec.context + 1
+        );
+    }
+    if a.sample >= data.samples() {
+        anyhow::bail!(
+            "--sample {}: {} has {} samples; expected 0 ..= {}",
+            a.sample,
+            a.data.display(),
+            data.samples(),
+            data.samples().saturating_sub(1)
+        );
+    }
+    let present = data.sample_mask(a.sample).to_vec();
     let p = standalone::infer_graph(&a.checkpoint, &data, a.sample)
         .with_context(|| format!("inferring the graph of sample {}", a.sample))?;
     let n = data.dims().nodes;
@@ -50,16 +80,26 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "sample": a.sample, "nodes": n, "edge_types": k,
-                "probs": probs, "types": types, "matrix": matrix,
+                "present": present, "probs": probs, "types": types, "matrix": matrix,
             }))?
         );
     } else {
-        println!("most probable edge type, receiver i (rows) × sender j (columns):");
+        println!(
+            "most probable edge type, receiver i (rows) × sender j (columns); - : an absent node:"
+        );
         for (i, row) in matrix.iter().enumerate() {
             let cells: Vec<String> = row
                 .iter()
                 .enumerate()
-                .map(|(j, t)| if i == j { ".".into() } else { t.to_string() })
+                .map(|(j, t)| {
+                    if i == j {
+                        ".".into()
+                    } else if !(present[i] && present[j]) {
+                        "-".into()
+                    } else {
+                        t.to_string()
+                    }
+                })
                 .collect();
             println!("{i:>3}  {}", cells.join(" "));
         }

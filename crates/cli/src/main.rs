@@ -27,7 +27,9 @@ struct Cli {
     command: Command,
 }
 
-/// The subcommand groups.
+/// The subcommand groups. A variant without a doc comment takes its arguments type's (the
+/// first paragraph for `smg --help`, all of it for `smg <command> --help`); a variant's own
+/// doc comment would hide the longer text.
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Data sets: import/export NumPy files, inspect, generate the NRI springs benchmark.
@@ -35,13 +37,9 @@ enum Command {
     Data(data::DataCommand),
     /// Simulate the soft hand: the thesis' six data sets, one custom hand, or an SVG plot.
     Simulate(simulate::SimulateArgs),
-    /// Train a model (linear, mlp, lstm, nri-mlp, nri-rnn) on a data set file.
     Train(train::TrainArgs),
-    /// Evaluate a trained model on a data set file (MSE_k, MSE_dist, edge accuracy/F1).
     Evaluate(evaluate::EvaluateArgs),
-    /// Print the graph an NRI model infers for one sample.
     InferGraph(infer_graph::InferGraphArgs),
-    /// Roll a trained model out on one window and print predicted and true states.
     Predict(predict::PredictArgs),
     /// Benchmarks (e.g. `smg bench train-step --model nri-rnn --json`).
     #[command(subcommand)]

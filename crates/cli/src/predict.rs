@@ -39,11 +39,40 @@ pub struct PredictArgs {
 
 /// Runs `smg predict`.
 pub fn run(a: PredictArgs) -> anyhow::Result<()> {
+    if a.horizon == 0 {
+        anyhow::bail!("--horizon 0: expected at least 1");
+    }
+    let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data(&a.data, "--data")?;
+    let frames = data.dims().frames;
+    // The window: context frames START … START + context − 1, then HORIZON predicted ones.
+    let last = a
+        .start
+        .checked_add(rec.context)
+        .and_then(|x| x.checked_add(a.horizon));
+    if last.is_none_or(|l| l > frames) {
+        let room = frames.saturating_sub(rec.context);
+        if room < a.horizon {
+            anyhow::bail!(
+                "--horizon {}: samples of {} have {frames} frames and this model reads {} context \
+                 frames first; expected at most {room}",
+                a.horizon,
+                a.data.display(),
+                rec.context
+            );
+        }
+        anyhow::bail!(
+            "--start {}: with this model's {} context frames and --horizon {} in samples of \
+             {frames} frames, expected at most {}",
+            a.start,
+            rec.context,
+            a.horizon,
+            room - a.horizon
+        );
+    }
     let (pred, truth) = standalone::predict(&a.checkpoint, &data, a.sample, a.start, a.horizon)
         .with_context(|| format!("predicting sample {} from frame {}", a.sample, a.start))?;
     let s = pred.shape;
-    let (rec, _) = standalone::load(&a.checkpoint)?;
     let first = a.start + rec.context;
     let text = if a.json {
         let nest = |t: &smg_data::StateTensor| -> Vec<Vec<Vec<f32>>> {

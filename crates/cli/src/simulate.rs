@@ -165,20 +165,27 @@ fn plot(a: &SimulateArgs) -> Result<()> {
             ds.samples()
         );
     }
-    if ds.dims().state_dims < 3 {
-        bail!(
-            "--plot needs 3-D positions, the data set has {} state dims",
-            ds.dims().state_dims
-        );
+    match ds.quantities().first() {
+        Some(q) if q.dims == 3 => {}
+        q => bail!(
+            "--plot needs a state whose first quantity is a 3-D position; the data set's is {}",
+            q.map_or("missing".to_string(), |q| format!(
+                "`{}` with {} dims",
+                q.name, q.dims
+            ))
+        ),
     }
-    draw(&ds, k, &a.out).with_context(|| format!("drawing {}", a.out.display()))?;
+    let svg = draw(&ds, k).with_context(|| format!("drawing {}", a.out.display()))?;
+    // Drawn in memory and written whole: an error leaves no partial file behind.
+    smg_experiments::store::write_atomic(&a.out, svg.as_bytes())
+        .with_context(|| format!("writing {}", a.out.display()))?;
     println!("wrote {}", a.out.display());
     Ok(())
 }
 
 /// Front view (x, y) and top view (x, z) of sample `k`: trails of every present node, its
-/// last position, and the ground-truth edges at the last frame.
-fn draw(ds: &Dataset, k: usize, out: &std::path::Path) -> Result<()> {
+/// last position, and the ground-truth edges at the last frame; the SVG document.
+fn draw(ds: &Dataset, k: usize) -> Result<String> {
     let d = ds.dims();
     let mask = ds.sample_mask(k).to_vec();
     let present: Vec<usize> = (0..d.nodes).filter(|&n| mask[n]).collect();
@@ -199,19 +206,48 @@ fn draw(ds: &Dataset, k: usize, out: &std::path::Path) -> Result<()> {
             }
         }
     }
-    let pad = 5.0;
     let meta = &ds.meta()[k];
     let title = format!(
         "{} · {} · {} (sample {k}, {} frames)",
         meta.configuration, meta.material, meta.motion, d.frames
     );
-    let root = SVGBackend::new(out, (1200, 620)).into_drawing_area();
+    let unit = match ds.quantities().first() {
+        Some(q) if !q.unit.is_empty() => q.unit.clone(),
+        _ => "original units".to_string(),
+    };
+    let mut svg = String::new();
+    draw_into(&mut svg, ds, k, &present, &title, &unit, (lo, hi))?;
+    Ok(svg)
+}
+
+/// Draws the two views of [`draw`] into `svg`.
+fn draw_into(
+    svg: &mut String,
+    ds: &Dataset,
+    k: usize,
+    present: &[usize],
+    title: &str,
+    unit: &str,
+    (lo, hi): ([f64; 3], [f64; 3]),
+) -> Result<()> {
+    let d = ds.dims();
+    let pad = 5.0;
+    let pos = |t: usize, n: usize| {
+        let p = ds.state_at(k, t, n);
+        (p[0] as f64, p[1] as f64, p[2] as f64)
+    };
+    let root = SVGBackend::with_string(svg, (1200, 620)).into_drawing_area();
     root.fill(&WHITE)?;
-    let root = root.titled(&title, ("sans-serif", 20))?;
+    let root = root.titled(title, ("sans-serif", 20))?;
     let panels = root.split_evenly((1, 2));
+    let (x_label, y_label, z_label) = (
+        format!("x ({unit})"),
+        format!("y ({unit})"),
+        format!("z ({unit})"),
+    );
     let views = [
-        ("front view", 1usize, "y (mm)"),
-        ("top view", 2usize, "z (mm)"),
+        ("front view", 1usize, y_label.as_str()),
+        ("top view", 2usize, z_label.as_str()),
     ];
     let colours = [RED, BLUE, GREEN, MAGENTA, CYAN, BLACK];
     let last = d.frames - 1;
@@ -226,12 +262,12 @@ fn draw(ds: &Dataset, k: usize, out: &std::path::Path) -> Result<()> {
             .build_cartesian_2d(lo[0] - pad..hi[0] + pad, lo[axis] - pad..hi[axis] + pad)?;
         chart
             .configure_mesh()
-            .x_desc("x (mm)")
+            .x_desc(x_label.as_str())
             .y_desc(label)
             .draw()?;
         if let Some(e) = &edges {
-            for &i in &present {
-                for &j in &present {
+            for &i in present {
+                for &j in present {
                     if i < j && (e[i * d.nodes + j] != 0 || e[j * d.nodes + i] != 0) {
                         chart.draw_series(LineSeries::new(
                             [coord(pos(last, i)), coord(pos(last, j))],
@@ -241,7 +277,7 @@ fn draw(ds: &Dataset, k: usize, out: &std::path::Path) -> Result<()> {
                 }
             }
         }
-        for &n in &present {
+        for &n in present {
             let colour = colours[(n / 3) % colours.len()];
             chart.draw_series(LineSeries::new(
                 (0..d.frames).map(|t| coord(pos(t, n))),

@@ -4,10 +4,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
+use smg_baselines::{FlatInput, LinearConfig, MlpConfig};
 use smg_data::Dataset;
+use smg_experiments::families::TRAIN_CHECKPOINT;
 use smg_experiments::profile::FamilySettings;
 use smg_experiments::registry::{ModelKind, ModelSpec};
 use smg_experiments::standalone::{self, TrainOptions};
+use smg_metrics::MAX_PERMUTATION_TYPES;
 
 /// A model family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -46,7 +49,9 @@ impl ModelArg {
 /// from NumPy with `smg data import-npy`), in original or normalised units: the normalisation
 /// is fitted on the training file (unless it carries one) and stored with the model. Defaults
 /// are the thesis' settings. Training checkpoints every epoch into DIR/model/train.ckpt; rerun
-/// the same command to resume an interrupted training.
+/// the same command to resume an interrupted training (a larger --epochs continues it). The
+/// settings and the data files' checksums are kept in DIR/smg-train-request.json: a rerun with
+/// other settings or other data is refused rather than mixed into the saved training.
 ///
 /// Example: smg train --model nri-rnn --train data/trainset.smg --valid data/testset0.smg
 /// --epochs 50 --out runs/nri-rnn
@@ -79,8 +84,8 @@ pub struct TrainArgs {
     /// Learning rate (Adam).
     #[arg(long, default_value_t = 5e-4)]
     pub lr: f64,
-    /// Early-stopping patience in epochs (0: none).
-    #[arg(long, default_value_t = 20)]
+    /// Early-stopping patience in epochs (0: none; 5 is the thesis code's).
+    #[arg(long, default_value_t = 5)]
     pub patience: usize,
     /// Steps predicted in training.
     #[arg(long, default_value_t = 10)]
@@ -117,10 +122,40 @@ pub fn load_data(path: &Path, flag: &str) -> anyhow::Result<Dataset> {
     Dataset::load(path).with_context(|| format!("{flag}: loading {}", path.display()))
 }
 
-/// Runs `smg train`.
-pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    if a.edge_types < 2 {
-        bail!("--edge-types {}: expected at least 2", a.edge_types);
+/// File (in the output directory) of the settings a training was started with.
+pub const REQUEST_FILE: &str = "smg-train-request.json";
+
+/// Rejects option values no training can use, naming the option.
+fn validate(a: &TrainArgs) -> anyhow::Result<()> {
+    let counts = [
+        ("--epochs", a.epochs),
+        ("--hidden", a.hidden),
+        ("--batch-size", a.batch_size),
+        ("--prediction-steps", a.prediction_steps),
+        ("--context", a.context),
+        ("--stride", a.stride),
+    ];
+    for (flag, value) in counts {
+        if value == 0 {
+            bail!("{flag} 0: expected at least 1");
+        }
+    }
+    if !(a.lr.is_finite() && a.lr > 0.0) {
+        bail!("--lr {}: expected a finite number > 0", a.lr);
+    }
+    let kind = a.model.kind();
+    if !kind.is_nri() && (a.supervised || a.edge_types != 2) {
+        bail!("--supervised and --edge-types apply to nri-mlp and nri-rnn only");
+    }
+    if kind.is_nri() && a.encoder_frames == 0 {
+        bail!("--encoder-frames 0: expected at least 1");
+    }
+    if a.edge_types < 2 || a.edge_types > MAX_PERMUTATION_TYPES {
+        bail!(
+            "--edge-types {}: expected 2 ..= {MAX_PERMUTATION_TYPES} (evaluation scores every \
+             relabelling of the K types, K! of them)",
+            a.edge_types
+        );
     }
     if a.encoder_frames > a.context {
         bail!(
@@ -129,10 +164,158 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             a.context
         );
     }
-    let kind = a.model.kind();
-    if !kind.is_nri() && (a.supervised || a.edge_types != 2) {
-        bail!("--supervised and --edge-types apply to nri-mlp and nri-rnn only");
+    Ok(())
+}
+
+/// The context frames LINEAR and the MLP read (`max(state, action frames)` of their flat
+/// input, the family's default overridden by `--config`'s `input`); `None` for the others.
+fn flat_context_needed(
+    kind: ModelKind,
+    extra: &serde_json::Map<String, serde_json::Value>,
+    action_dims: usize,
+    config: Option<&Path>,
+) -> anyhow::Result<Option<usize>> {
+    let default = match kind {
+        ModelKind::Linear => LinearConfig::default().input,
+        ModelKind::Mlp => MlpConfig::default().input,
+        _ => return Ok(None),
+    };
+    let mut input = serde_json::to_value(default)?;
+    if let (Some(serde_json::Value::Object(o)), serde_json::Value::Object(m)) =
+        (extra.get("input"), &mut input)
+    {
+        for (k, v) in o {
+            m.insert(k.clone(), v.clone());
+        }
     }
+    let input: FlatInput = serde_json::from_value(input).with_context(|| {
+        format!(
+            "--config {}: field `input`: expected {{\"state_frames\": n, \"action_frames\": n, \"residual\": bool}}",
+            config.map_or("-".into(), |p| p.display().to_string())
+        )
+    })?;
+    let state = input.state_frames;
+    let actions = if action_dims == 0 {
+        0
+    } else {
+        input.action_frames
+    };
+    Ok(Some(state.max(actions)))
+}
+
+/// FNV-1a 64 of a file's bytes, as 16 hex digits.
+fn file_checksum(path: &Path, flag: &str) -> anyhow::Result<String> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("{flag}: reading {}", path.display()))?;
+    Ok(format!("{:016x}", smg_data::native::fnv1a64(&bytes)))
+}
+
+/// What must be the same for a rerun into the same directory to continue a training: every
+/// setting but `--epochs` (a larger one extends the training), and the data files' contents.
+fn request(
+    a: &TrainArgs,
+    extra: &serde_json::Map<String, serde_json::Value>,
+) -> anyhow::Result<serde_json::Value> {
+    Ok(serde_json::json!({
+        "model": a.model.kind().name(),
+        "supervised": a.supervised,
+        "edge_types": a.edge_types,
+        "hidden": a.hidden,
+        "batch_size": a.batch_size,
+        "lr": a.lr,
+        "patience": a.patience,
+        "prediction_steps": a.prediction_steps,
+        "context": a.context,
+        "encoder_frames": a.encoder_frames,
+        "stride": a.stride,
+        "seed": a.seed,
+        "config": extra,
+        "train_checksum": file_checksum(&a.train, "--train")?,
+        "valid_checksum": file_checksum(&a.valid, "--valid")?,
+    }))
+}
+
+/// The fields in which `now` differs from `then`, as `field: then → now`.
+fn differences(then: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
+    let (Some(t), Some(n)) = (then.as_object(), now.as_object()) else {
+        return vec![format!("{then} → {now}")];
+    };
+    let mut keys: Vec<&String> = t.keys().chain(n.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| t.get(*k) != n.get(*k))
+        .map(|k| {
+            let show = |v: Option<&serde_json::Value>| v.map_or("(none)".into(), |v| v.to_string());
+            format!("{k}: {} → {}", show(t.get(k)), show(n.get(k)))
+        })
+        .collect()
+}
+
+/// Refuses to continue a training in `out` that was started with other settings or data, and
+/// records this request for the next rerun.
+fn guard_resume(out: &Path, req: &serde_json::Value) -> anyhow::Result<()> {
+    let path = out.join(REQUEST_FILE);
+    let started = out.join(standalone::MODEL_RECORD).is_file()
+        || out.join("model").join(TRAIN_CHECKPOINT).is_file();
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let then: serde_json::Value = serde_json::from_str(&text).with_context(|| {
+                format!("{}: not a training request of `smg train`", path.display())
+            })?;
+            let diff = differences(&then, req);
+            if started && !diff.is_empty() {
+                bail!(
+                    "--out {} holds a training started with other settings or data ({}); rerun \
+                     with the same ones to resume it, or choose another --out (or delete the \
+                     directory) to train anew",
+                    out.display(),
+                    diff.join("; ")
+                );
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if started {
+                eprintln!(
+                    "note: {} holds a training without {REQUEST_FILE} (an older `smg train`); \
+                     continuing it as if started with these settings",
+                    out.display()
+                );
+            }
+        }
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    }
+    if out.exists() && !out.is_dir() {
+        bail!(
+            "--out {}: expected a directory, found a file",
+            out.display()
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating --out {}", out.display()))?;
+    let text = serde_json::to_string_pretty(req)? + "\n";
+    smg_experiments::store::write_atomic(&path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads the record of a model directory written by `smg train` (without loading the model),
+/// for checking options against it before the work starts.
+pub fn model_record(dir: &Path) -> anyhow::Result<standalone::ModelRecord> {
+    let path = dir.join(standalone::MODEL_RECORD);
+    smg_experiments::store::read_record(&path, standalone::MODEL_FORMAT)
+        .with_context(|| format!("--checkpoint {}", dir.display()))?
+        .with_context(|| {
+            format!(
+                "--checkpoint {}: no {} — not a model directory written by `smg train`",
+                dir.display(),
+                standalone::MODEL_RECORD
+            )
+        })
+}
+
+/// Runs `smg train`.
+pub fn run(a: TrainArgs) -> anyhow::Result<()> {
+    validate(&a)?;
+    let kind = a.model.kind();
     let extra = match &a.config {
         None => serde_json::Map::new(),
         Some(p) => {
@@ -162,6 +345,34 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     };
     let train = crate::train::load_data(&a.train, "--train")?;
     let valid = crate::train::load_data(&a.valid, "--valid")?;
+    if let Some(need) = flat_context_needed(
+        kind,
+        &settings.extra,
+        train.dims().action_dims,
+        a.config.as_deref(),
+    )? && a.context < need
+    {
+        bail!(
+            "--context {}: {} reads the last {need} frames before each prediction; expected at \
+             least {need}",
+            a.context,
+            kind.name()
+        );
+    }
+    for (flag, path, ds) in [("--train", &a.train, &train), ("--valid", &a.valid, &valid)] {
+        let frames = ds.dims().frames;
+        if a.context + a.prediction_steps > frames {
+            bail!(
+                "{flag} {}: samples of {frames} frames are shorter than --context {} + \
+                 --prediction-steps {}; choose a smaller --context (at most {})",
+                path.display(),
+                a.context,
+                a.prediction_steps,
+                frames.saturating_sub(a.prediction_steps)
+            );
+        }
+    }
+    guard_resume(&a.out, &request(&a, &settings.extra)?)?;
     let spec = ModelSpec::new(kind, a.supervised, a.edge_types, a.prediction_steps);
     eprintln!(
         "training {} on {} ({})",
@@ -186,13 +397,13 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     )
     .with_context(|| format!("training {}", a.model.kind().name()))?;
     println!(
-        "{}: {} parameters, {} epochs (best {}), {:.1} s → {}",
+        "{}: {} parameters, {} epochs (best: epoch {}), {:.1} s → {}",
         rec.spec.label(),
         rec.params,
         rec.fit.epochs_done,
         rec.fit
             .best_epoch
-            .map_or("—".to_string(), |e| e.to_string()),
+            .map_or("—".to_string(), |e| (e + 1).to_string()),
         rec.fit.seconds,
         a.out.display()
     );

@@ -67,9 +67,13 @@ fn check_springs_fails_loudly_below_the_threshold() {
         "--hidden",
         "8",
         "--require",
-        "1.01",
+        "1",
     ]);
-    assert!(!out.status.success(), "an impossible threshold must fail");
+    // One epoch on 16 trajectories recovers far from every spring (deterministic seed).
+    assert!(
+        !out.status.success(),
+        "a perfect-accuracy threshold must fail"
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("below the required"), "{err}");
     let out = smg(&[
@@ -100,4 +104,25 @@ fn check_springs_fails_loudly_below_the_threshold() {
     assert!(v["edge_accuracy_perm"].as_f64().unwrap() >= 0.5);
     assert_eq!(v["settings"]["hidden"], 8);
     assert_eq!(v["settings"]["decoder_hidden"], 4);
+}
+
+#[test]
+fn bench_options_that_cannot_be_timed_as_asked_are_refused() {
+    for (args, needle) in [
+        (
+            &["--batch", "6", "--shards", "4"][..],
+            "leave the last one empty",
+        ),
+        (&["--batch", "0"][..], "--batch 0"),
+        (&["--threads", "0"][..], "--threads 0"),
+        (&["--batch", "2", "--shards", "3"][..], "--shards 3"),
+        (&["--dec-frames", "1"][..], "--dec-frames 1"),
+    ] {
+        let mut a = vec!["bench", "train-step", "--steps", "1"];
+        a.extend(args);
+        let out = smg(&a);
+        assert!(!out.status.success(), "{a:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{a:?}: {err}");
+    }
 }

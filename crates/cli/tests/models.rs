@@ -154,3 +154,143 @@ fn train_evaluate_infer_predict_round_trip() {
     ]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--sample"));
 }
+
+/// The stderr of a failing `smg` run (asserting that it fails).
+fn fails(args: &[&str]) -> String {
+    let out = smg(args);
+    assert!(!out.status.success(), "smg {args:?} succeeded");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+#[test]
+fn options_are_checked_by_name_and_a_resumed_training_must_match() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = (d.join("train.smg"), d.join("valid.smg"));
+    smg_experiments::synthetic::hand_like(6, 30, 0)
+        .unwrap()
+        .save(&train)
+        .unwrap();
+    smg_experiments::synthetic::hand_like(3, 30, 5)
+        .unwrap()
+        .save(&valid)
+        .unwrap();
+    let lin = d.join("lin");
+    let base = |extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "train",
+            "--model",
+            "linear",
+            "--train",
+            s(&train),
+            "--valid",
+            s(&valid),
+            "--encoder-frames",
+            "5",
+            "--out",
+            s(&lin),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        v.extend(extra.iter().map(|x| x.to_string()));
+        v
+    };
+    let run = |extra: &[&'static str]| {
+        let v = base(extra);
+        let args: Vec<&str> = v.iter().map(String::as_str).collect();
+        smg(&args)
+    };
+    let err = |extra: &[&'static str]| {
+        let v = base(extra);
+        let args: Vec<&str> = v.iter().map(String::as_str).collect();
+        fails(&args)
+    };
+    // LINEAR reads 5 frames: a shorter context would train a model no window can feed.
+    assert!(err(&["--context", "3"]).contains("--context 3"));
+    // Samples of 30 frames cannot hold the default 50 context frames.
+    let e = err(&[]);
+    assert!(
+        e.contains("--context 50") && e.contains("at most 20"),
+        "{e}"
+    );
+    assert!(err(&["--context", "10", "--lr", "nan"]).contains("--lr NaN"));
+    assert!(err(&["--context", "10", "--epochs", "0"]).contains("--epochs 0"));
+    assert!(
+        !lin.exists(),
+        "a refused training must leave nothing behind"
+    );
+    assert!(run(&["--context", "10"]).status.success());
+    // The same command again: the finished training is reused.
+    assert!(run(&["--context", "10"]).status.success());
+    // Other settings into the same directory: refused, naming what differs.
+    let e = err(&["--context", "10", "--lr", "0.01"]);
+    assert!(e.contains("lr: 0.0005 → 0.01"), "{e}");
+    let e = err(&["--context", "10", "--stride", "1"]);
+    assert!(e.contains("stride: 5 → 1"), "{e}");
+
+    let nri = |k: &'static str| {
+        fails(&[
+            "train",
+            "--model",
+            "nri-rnn",
+            "--edge-types",
+            k,
+            "--train",
+            s(&train),
+            "--valid",
+            s(&valid),
+            "--context",
+            "10",
+            "--encoder-frames",
+            "10",
+            "--out",
+            s(&d.join("nri")),
+        ])
+    };
+    assert!(nri("9").contains("--edge-types 9"));
+    assert!(nri("1").contains("--edge-types 1"));
+
+    let eval = |extra: &[&str]| {
+        let mut a = vec!["evaluate", "--checkpoint", s(&lin), "--data", s(&valid)];
+        a.extend(extra);
+        a.iter().map(|x| x.to_string()).collect::<Vec<_>>()
+    };
+    let call = |v: Vec<String>| {
+        let args: Vec<&str> = v.iter().map(String::as_str).collect();
+        smg(&args)
+    };
+    let out = call(eval(&["--horizon", "0"]));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--horizon 0"));
+    let out = call(eval(&["--horizon", "25"]));
+    let e = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        e.contains("--horizon 25") && e.contains("at most 20"),
+        "{e}"
+    );
+    let out = call(eval(&["--json"]));
+    assert!(out.status.success());
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // One quantity in mm: the original-units MSE is in mm².
+    assert!(json["mse_mm2"].as_f64().is_some(), "{json}");
+    assert_eq!(json["mse_mm2"], json["mse_original_units"]);
+    assert_eq!(json["original_unit"], "mm²");
+
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&lin),
+        "--data",
+        s(&valid),
+        "--start",
+        "18446744073709551615",
+        "--horizon",
+        "1",
+    ]);
+    assert!(
+        e.contains("--start 18446744073709551615") && e.contains("at most 19"),
+        "{e}"
+    );
+}
