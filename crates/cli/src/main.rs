@@ -64,11 +64,73 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
-            for cause in e.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
+            for line in error_lines(&e) {
+                eprintln!("{line}");
             }
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The lines printed for an error: the error, then each cause whose text the line before does
+/// not already end with (library errors that embed their source's message, `data: <source>`,
+/// would otherwise print it twice).
+fn error_lines(e: &anyhow::Error) -> Vec<String> {
+    let mut lines = vec![format!("error: {e}")];
+    let mut previous = e.to_string();
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !previous.ends_with(&text) {
+            lines.push(format!("  caused by: {text}"));
+        }
+        previous = text;
+    }
+    lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug)]
+    struct Inner;
+    impl std::fmt::Display for Inner {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "file x: field y: expected z")
+        }
+    }
+    impl std::error::Error for Inner {}
+
+    #[derive(Debug)]
+    struct Wrapping(Inner);
+    impl std::fmt::Display for Wrapping {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "data: {}", self.0)
+        }
+    }
+    impl std::error::Error for Wrapping {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn a_cause_already_in_the_line_before_is_not_repeated() {
+        let e = anyhow::Error::new(Wrapping(Inner)).context("evaluating m on d");
+        assert_eq!(
+            error_lines(&e),
+            [
+                "error: evaluating m on d",
+                "  caused by: data: file x: field y: expected z"
+            ]
+        );
+        let e = anyhow::Error::new(Inner).context("loading d");
+        assert_eq!(
+            error_lines(&e),
+            [
+                "error: loading d",
+                "  caused by: file x: field y: expected z"
+            ]
+        );
     }
 }
