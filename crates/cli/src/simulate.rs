@@ -40,14 +40,15 @@ pub struct SimulateArgs {
     /// With `--plot`: the `.smg` data set to draw from (default: simulate a Trainset sample).
     #[arg(long, requires = "plot")]
     pub input: Option<PathBuf>,
-    /// With `--plot`: the sample index.
-    #[arg(long, default_value_t = 0)]
-    pub sample: usize,
+    /// With `--plot`: the sample index [default: 0].
+    #[arg(long)]
+    pub sample: Option<usize>,
     /// Output directory (`--suite`), `.smg` file (`--config`) or `.svg` file (`--plot`).
     #[arg(long, short)]
     pub out: PathBuf,
-    /// Global seed (overrides the one of the configuration).
-    #[arg(long)]
+    /// Global seed (overrides the one of the configuration; with `--plot`, of the simulated
+    /// sample, so not with `--input`).
+    #[arg(long, conflicts_with = "input")]
     pub seed: Option<u64>,
     /// With `--suite`: also export every set as NRI/SMG `.npy` files.
     #[arg(long)]
@@ -59,6 +60,13 @@ pub struct SimulateArgs {
 
 /// Runs `smg simulate`.
 pub fn run(a: SimulateArgs) -> Result<()> {
+    // Options of one mode given in another would be silently ignored.
+    if a.npy && a.suite.is_none() {
+        bail!("--npy applies to --suite only (export the suite's sets as .npy files)");
+    }
+    if a.sample.is_some() && !a.plot {
+        bail!("--sample applies to --plot only (the sample to draw)");
+    }
     if a.suite.is_some() {
         suite(&a)
     } else if let Some(cfg) = &a.config {
@@ -146,17 +154,28 @@ fn custom(a: &SimulateArgs, path: &std::path::Path) -> Result<()> {
 }
 
 fn plot(a: &SimulateArgs) -> Result<()> {
+    if !a
+        .out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("svg"))
+    {
+        bail!(
+            "--out {}: --plot writes an SVG; expected a file name ending in .svg",
+            a.out.display()
+        );
+    }
+    let sample = a.sample.unwrap_or(0);
     let (ds, k) = match &a.input {
         Some(p) => (
             Dataset::load(p).with_context(|| format!("reading {}", p.display()))?,
-            a.sample,
+            sample,
         ),
         None => {
             let mut cfg = SuiteConfig::default();
             if let Some(s) = a.seed {
                 cfg.seed = s;
             }
-            (generate_sample(&cfg, SetName::Trainset, a.sample)?, 0)
+            (generate_sample(&cfg, SetName::Trainset, sample)?, 0)
         }
     };
     if k >= ds.samples() {
@@ -304,7 +323,7 @@ mod tests {
             config: None,
             plot: false,
             input: None,
-            sample: 0,
+            sample: None,
             out,
             seed: None,
             npy: false,
@@ -336,7 +355,7 @@ mod tests {
         run(SimulateArgs {
             plot: true,
             input: Some(smg.clone()),
-            sample: 1,
+            sample: Some(1),
             ..args(svg.clone())
         })
         .unwrap();
@@ -346,12 +365,38 @@ mod tests {
         assert!(
             run(SimulateArgs {
                 plot: true,
-                input: Some(smg),
-                sample: 2,
+                input: Some(smg.clone()),
+                sample: Some(2),
                 ..args(svg.clone())
             })
             .is_err()
         );
         assert!(run(args(svg)).is_err());
+        let e = run(SimulateArgs {
+            npy: true,
+            ..args(dir.path().join("x.smg"))
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--npy"), "{e}");
+        let e = run(SimulateArgs {
+            suite: Some(Suite::Thesis),
+            sample: Some(3),
+            ..args(dir.path().join("suite"))
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--sample"), "{e}");
+        // A plot is an SVG: another extension is refused before any work.
+        let png = dir.path().join("hand.png");
+        let e = run(SimulateArgs {
+            plot: true,
+            input: Some(smg),
+            ..args(png.clone())
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(".svg"), "{e}");
+        assert!(!png.exists());
     }
 }
