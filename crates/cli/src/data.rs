@@ -351,6 +351,12 @@ fn springs(a: &SpringsArgs) -> Result<()> {
         "springs: {cfg:?}; seed {}; train {} / valid {} / test {} samples; {} / {} steps",
         a.seed, a.train, a.valid, a.test, a.length, a.length_test
     );
+    if a.train == 0 && matches!(a.format, FormatArg::Smg | FormatArg::Both) {
+        bail!(
+            "--train 0: the .smg files' normalisation is fitted on the training split; expected \
+             at least 1 training sample (or --format npy)"
+        );
+    }
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create output directory {}", a.out.display()))?;
     let mut normalisation = None;

@@ -161,6 +161,21 @@ fn errors_are_clear_and_do_not_panic() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("loc_train.npy"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+    // .smg springs files without a training split to fit their normalisation on.
+    let sp = d.join("sp0");
+    let out = smg(&[
+        "data",
+        "springs",
+        "--train",
+        "0",
+        "--format",
+        "smg",
+        "--out",
+        s(&sp),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--train 0"));
+    assert!(!sp.exists());
     // A corrupted native file.
     let bad = d.join("bad.smg");
     std::fs::write(&bad, b"SMGDATA\0\x01\0\0\0 truncated").unwrap();
