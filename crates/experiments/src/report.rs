@@ -787,8 +787,10 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
         md,
         "| model | seed | parameters | epochs | best epoch | best valid loss | train time [s] |\n|---|---|---|---|---|---|---|"
     );
+    let mut per_cell = 0;
     for c in &res.cells {
         if let (CellStatus::Done, Some(f)) = (&c.status, &c.fit) {
+            per_cell += 1;
             let _ = writeln!(
                 md,
                 "| {} | {} | {} | {} | {} | {} | {:.1} |",
@@ -796,11 +798,20 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
                 c.seed,
                 c.params.unwrap_or(0),
                 f.epochs_done,
-                f.best_epoch.map_or("—".into(), |e| e.to_string()),
+                f.best_epoch.map_or("—".into(), |e| (e + 1).to_string()),
                 f.best_valid.map_or("—".into(), sci),
                 f.seconds
             );
         }
+    }
+    if per_cell > 0 {
+        let _ = writeln!(
+            md,
+            "\nEpochs are counted from 1 (the best epoch is the one whose weights were kept). The \
+             train time is that of the process that finished the training: one resumed from a \
+             checkpoint (after an interruption, or on another machine) counts only the epochs \
+             after its last resumption."
+        );
     }
     let _ = writeln!(
         md,
