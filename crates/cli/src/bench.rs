@@ -64,7 +64,7 @@ pub struct TrainStepArgs {
 
 /// Rejects sizes the benchmark cannot time as asked, naming the option.
 fn validate(a: &TrainStepArgs) -> Result<()> {
-    let counts = [
+    crate::checks::at_least(&[
         ("--batch", a.batch, 1),
         ("--nodes", a.nodes, 2),
         ("--enc-frames", a.enc_frames, 1),
@@ -74,12 +74,7 @@ fn validate(a: &TrainStepArgs) -> Result<()> {
         ("--edge-types", a.edge_types, 2),
         ("--threads", a.threads, 1),
         ("--steps", a.steps, 1),
-    ];
-    for (flag, value, min) in counts {
-        if value < min {
-            bail!("{flag} {value}: expected at least {min}");
-        }
-    }
+    ])?;
     let shards = a.shards.unwrap_or(a.threads);
     if shards == 0 || shards > a.batch {
         bail!(

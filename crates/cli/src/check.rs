@@ -101,7 +101,7 @@ impl SpringsArgs {
 /// Rejects settings under which the check cannot mean anything (no test trajectory scores
 /// every labelling 0 and its complement 1), naming the option.
 fn validate(c: &SpringsCheck) -> Result<()> {
-    let counts = [
+    crate::checks::at_least(&[
         ("--balls", c.balls, 2),
         ("--train", c.train, 1),
         ("--valid", c.valid, 1),
@@ -109,12 +109,7 @@ fn validate(c: &SpringsCheck) -> Result<()> {
         ("--epochs", c.epochs, 1),
         ("--hidden", c.hidden, 1),
         ("--shards", c.shards, 1),
-    ];
-    for (flag, value, min) in counts {
-        if value < min {
-            bail!("{flag} {value}: expected at least {min}");
-        }
-    }
+    ])?;
     if let Some(h) = c.decoder_hidden
         && h == 0
     {

@@ -7,6 +7,7 @@
 
 mod bench;
 mod check;
+mod checks;
 mod data;
 mod evaluate;
 mod infer_graph;

@@ -127,19 +127,14 @@ pub const REQUEST_FILE: &str = "smg-train-request.json";
 
 /// Rejects option values no training can use, naming the option.
 fn validate(a: &TrainArgs) -> anyhow::Result<()> {
-    let counts = [
-        ("--epochs", a.epochs),
-        ("--hidden", a.hidden),
-        ("--batch-size", a.batch_size),
-        ("--prediction-steps", a.prediction_steps),
-        ("--context", a.context),
-        ("--stride", a.stride),
-    ];
-    for (flag, value) in counts {
-        if value == 0 {
-            bail!("{flag} 0: expected at least 1");
-        }
-    }
+    crate::checks::at_least(&[
+        ("--epochs", a.epochs, 1),
+        ("--hidden", a.hidden, 1),
+        ("--batch-size", a.batch_size, 1),
+        ("--prediction-steps", a.prediction_steps, 1),
+        ("--context", a.context, 1),
+        ("--stride", a.stride, 1),
+    ])?;
     if !(a.lr.is_finite() && a.lr > 0.0) {
         bail!("--lr {}: expected a finite number > 0", a.lr);
     }

@@ -1,7 +1,7 @@
 //! End-to-end tests of `smg train | evaluate | infer-graph | predict` through the real binary.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn smg(args: &[&str]) -> Output {
@@ -26,19 +26,24 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// Hand-like training and validation files of `train` and `valid` samples of `frames`
+/// frames in `d`.
+fn hand_sets(d: &Path, train: usize, valid: usize, frames: usize) -> (PathBuf, PathBuf) {
+    let paths = (d.join("train.smg"), d.join("valid.smg"));
+    for (path, samples, seed) in [(&paths.0, train, 0), (&paths.1, valid, 5)] {
+        smg_experiments::synthetic::hand_like(samples, frames, seed)
+            .unwrap()
+            .save(path)
+            .unwrap();
+    }
+    paths
+}
+
 #[test]
 fn train_evaluate_infer_predict_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let (train, valid) = (d.join("train.smg"), d.join("valid.smg"));
-    smg_experiments::synthetic::hand_like(8, 40, 0)
-        .unwrap()
-        .save(&train)
-        .unwrap();
-    smg_experiments::synthetic::hand_like(4, 40, 5)
-        .unwrap()
-        .save(&valid)
-        .unwrap();
+    let (train, valid) = hand_sets(d, 8, 4, 40);
     let small = [
         "--context",
         "10",
@@ -168,15 +173,7 @@ fn fails(args: &[&str]) -> String {
 fn options_are_checked_by_name_and_a_resumed_training_must_match() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let (train, valid) = (d.join("train.smg"), d.join("valid.smg"));
-    smg_experiments::synthetic::hand_like(6, 30, 0)
-        .unwrap()
-        .save(&train)
-        .unwrap();
-    smg_experiments::synthetic::hand_like(3, 30, 5)
-        .unwrap()
-        .save(&valid)
-        .unwrap();
+    let (train, valid) = hand_sets(d, 6, 3, 30);
     let lin = d.join("lin");
     let base = |extra: &[&'static str]| -> Vec<String> {
         let mut v: Vec<String> = [
