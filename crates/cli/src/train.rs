@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use smg_baselines::{FlatInput, LinearConfig, MlpConfig};
+use smg_baselines::{FlatInput, LinearConfig, MlpConfig, ModelDims};
 use smg_data::Dataset;
 use smg_experiments::families::TRAIN_CHECKPOINT;
 use smg_experiments::profile::FamilySettings;
@@ -189,13 +189,11 @@ fn flat_context_needed(
             config.map_or("-".into(), |p| p.display().to_string())
         )
     })?;
-    let state = input.state_frames;
-    let actions = if action_dims == 0 {
-        0
-    } else {
-        input.action_frames
-    };
-    Ok(Some(state.max(actions)))
+    Ok(Some(input.context_needed(ModelDims {
+        nodes: 1,
+        state_dims: 1,
+        action_dims,
+    })))
 }
 
 /// FNV-1a 64 of a file's bytes, as 16 hex digits.
