@@ -258,18 +258,24 @@ fn revision(root: &Path) -> String {
 /// Versions of the code that produce data and models, one entry per crate: a hash of the
 /// committed blobs of the files that can change a cell's numbers, plus a hash of their
 /// uncommitted changes if any. Only `src/` and `Cargo.toml` count (tests, benches, examples
-/// and docs cannot change a result), and in smg-experiments the modules that only present
-/// results (report, figures, the regression comparison) or schedule cells onto threads are
-/// left out — so editing the report does not retrain every cell. `build` covers the
+/// and docs cannot change a result), and modules no cell runs are left out: in smg-experiments
+/// those that only present results (report, figures, the regression comparison), schedule
+/// cells onto threads, or serve the CLI's single models (`standalone`); in smg-gnn the
+/// `smg bench` step timer and the `smg check springs` benchmark — so editing them does not
+/// retrain every cell. (A cell that came to call one of them would have to take it off this
+/// list.) `build` covers the
 /// code-generation flags and the `Cargo.lock` entries the keyed crates depend on
 /// ([`build_version`]).
 fn code_versions(root: &Path) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
-    let presentation = [
+    let unkeyed = [
         "crates/experiments/src/report.rs",
         "crates/experiments/src/figures.rs",
         "crates/experiments/src/regress.rs",
         "crates/experiments/src/schedule.rs",
+        "crates/experiments/src/standalone.rs",
+        "crates/gnn/src/bench.rs",
+        "crates/gnn/src/springs.rs",
     ];
     for c in [
         "autodiff",
@@ -287,7 +293,7 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
         }
         let paths = [format!("{dir}/src"), format!("{dir}/Cargo.toml")];
         let paths: Vec<&str> = paths.iter().map(String::as_str).collect();
-        out.insert(c.to_string(), version_of(root, &paths, &presentation));
+        out.insert(c.to_string(), version_of(root, &paths, &unkeyed));
     }
     let keyed: Vec<String> = out.keys().map(|c| format!("smg-{c}")).collect();
     out.insert("build".into(), build_version(root, &keyed));
@@ -300,7 +306,8 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
 /// a dependency added to this xtask or the `smg` CLI retrains nothing — and the lines of the
 /// tools' manifests that set features (cargo unifies features across the build, so a feature a
 /// tool turns on can change how a keyed crate's dependency is compiled). All as committed at
-/// `HEAD`, plus a `+dirty-…` hash when the working tree differs.
+/// `HEAD`, plus a `+dirty-…` hash when the working tree differs; and the compiler's
+/// `rustc -vV` (`$RUSTC` if set), which is no file of the checkout.
 fn build_version(root: &Path, keyed: &[String]) -> String {
     let tools: Vec<String> = std::fs::read_dir(root.join("crates"))
         .map(|d| {
@@ -340,8 +347,18 @@ fn build_version(root: &Path, keyed: &[String]) -> String {
         }
         Some(text)
     };
-    let committed = inputs(Some("HEAD"));
-    let now = inputs(None).unwrap_or_default();
+    // The compiler: another rustc (or LLVM) may generate other floating-point code.
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let compiler = std::process::Command::new(&rustc)
+        .arg("-vV")
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| format!("{rustc}: not runnable"));
+    let with_compiler = |t: String| format!("{t}== rustc -vV\n{compiler}\n");
+    let committed = inputs(Some("HEAD")).map(with_compiler);
+    let now = with_compiler(inputs(None).unwrap_or_default());
     let mut v = match &committed {
         Some(c) => format!("{:016x}", smg_data_fnv(c.as_bytes())),
         None => "untracked".into(),

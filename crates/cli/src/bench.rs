@@ -82,17 +82,6 @@ fn validate(a: &TrainStepArgs) -> Result<()> {
             a.batch
         );
     }
-    // Shards take ⌈batch / shards⌉ items each, the last the rest: that rest must not be empty,
-    // or the step would time more items than --batch.
-    let per = a.batch.div_ceil(shards);
-    if per * (shards - 1) >= a.batch {
-        bail!(
-            "--shards {shards} with --batch {}: shards of {per} items leave the last one empty; \
-             choose a batch with {shards} non-empty shards of {per} (e.g. --batch {}) or fewer shards",
-            a.batch,
-            per * (shards - 1) + 1
-        );
-    }
     Ok(())
 }
 

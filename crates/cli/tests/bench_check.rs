@@ -109,10 +109,6 @@ fn check_springs_fails_loudly_below_the_threshold() {
 #[test]
 fn bench_options_that_cannot_be_timed_as_asked_are_refused() {
     for (args, needle) in [
-        (
-            &["--batch", "6", "--shards", "4"][..],
-            "leave the last one empty",
-        ),
         (&["--batch", "0"][..], "--batch 0"),
         (&["--threads", "0"][..], "--threads 0"),
         (&["--batch", "2", "--shards", "3"][..], "--shards 3"),

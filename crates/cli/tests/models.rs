@@ -175,7 +175,7 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
     let d = dir.path();
     let (train, valid) = hand_sets(d, 6, 3, 30);
     let lin = d.join("lin");
-    let base = |extra: &[&'static str]| -> Vec<String> {
+    let base = |extra: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = [
             "train",
             "--model",
@@ -195,12 +195,12 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
         v.extend(extra.iter().map(|x| x.to_string()));
         v
     };
-    let run = |extra: &[&'static str]| {
+    let run = |extra: &[&str]| {
         let v = base(extra);
         let args: Vec<&str> = v.iter().map(String::as_str).collect();
         smg(&args)
     };
-    let err = |extra: &[&'static str]| {
+    let err = |extra: &[&str]| {
         let v = base(extra);
         let args: Vec<&str> = v.iter().map(String::as_str).collect();
         fails(&args)
@@ -219,6 +219,21 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
         !lin.exists(),
         "a refused training must leave nothing behind"
     );
+    // A misspelt --config field is refused, naming it (serde alone would drop it).
+    let cfg = d.join("typo.json");
+    std::fs::write(&cfg, r#"{"input": {"state_frams": 3}}"#).unwrap();
+    let e = err(&["--context", "10", "--config", s(&cfg)]);
+    assert!(e.contains("input.state_frams"), "{e}");
+    let hand = d.join("hand.json");
+    std::fs::write(&hand, r#"{"sampels": 2}"#).unwrap();
+    let e = fails(&[
+        "simulate",
+        "--config",
+        s(&hand),
+        "--out",
+        s(&d.join("hand.smg")),
+    ]);
+    assert!(e.contains("sampels"), "{e}");
     assert!(run(&["--context", "10"]).status.success());
     // The same command again: the finished training is reused.
     assert!(run(&["--context", "10"]).status.success());

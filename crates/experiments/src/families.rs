@@ -81,14 +81,59 @@ fn with_extra<T: Serialize + DeserializeOwned>(
             e,
         )
     })?;
-    merge(&mut v, &serde_json::Value::Object(settings.extra.clone()));
-    serde_json::from_value(v).map_err(|e| {
+    let extra = serde_json::Value::Object(settings.extra.clone());
+    merge(&mut v, &extra);
+    let config: T = serde_json::from_value(v).map_err(|e| {
         ExpError::config(
             format!("models.{}.extra", kind.name()),
             format!("fields of the {} configuration", kind.display()),
             e,
         )
-    })
+    })?;
+    // serde drops fields it does not know: a misspelt one would silently train the default.
+    let known = serde_json::to_value(&config).map_err(|e| {
+        ExpError::config(
+            format!("models.{}", kind.name()),
+            "a serialisable config",
+            e,
+        )
+    })?;
+    let mut unknown = Vec::new();
+    unknown_keys(&extra, &known, "", &mut unknown);
+    if !unknown.is_empty() {
+        return Err(ExpError::config(
+            format!("models.{}.extra", kind.name()),
+            format!("only fields of the {} configuration", kind.display()),
+            format!("unknown field(s) {}", unknown.join(", ")),
+        ));
+    }
+    Ok(config)
+}
+
+/// The dotted paths of `extra`'s keys that `known` (a configuration serialised back) lacks.
+/// A key set to `null` counts as known: optional fields left out when `None` serialise
+/// without it.
+fn unknown_keys(
+    extra: &serde_json::Value,
+    known: &serde_json::Value,
+    path: &str,
+    out: &mut Vec<String>,
+) {
+    let (serde_json::Value::Object(e), serde_json::Value::Object(k)) = (extra, known) else {
+        return;
+    };
+    for (key, value) in e {
+        let here = if path.is_empty() {
+            key.clone()
+        } else {
+            format!("{path}.{key}")
+        };
+        match k.get(key) {
+            Some(sub) => unknown_keys(value, sub, &here, out),
+            None if value.is_null() => {}
+            None => out.push(here),
+        }
+    }
 }
 
 fn family_err(spec: &ModelSpec, e: impl std::fmt::Display) -> ExpError {
@@ -470,5 +515,33 @@ mod tests {
             ..s
         };
         assert_eq!(encoder_dropout(&sup, &none), None);
+    }
+
+    #[test]
+    fn misspelt_extra_fields_are_refused_by_path() {
+        let mut s = FamilySettings {
+            hidden: 8,
+            epochs: 1,
+            batch_size: 4,
+            lr: 1e-3,
+            patience: None,
+            supervised_encoder_dropout: None,
+            extra: Default::default(),
+        };
+        let base = smg_baselines::MlpConfig::default();
+        assert!(with_extra(ModelKind::Mlp, &base, &s).is_ok());
+        s.extra = serde_json::from_str(r#"{"hiden": [4], "train": {"epoks": 3}}"#).unwrap();
+        let e = with_extra(ModelKind::Mlp, &base, &s)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("models.mlp.extra"), "{e}");
+        assert!(e.contains("hiden") && e.contains("train.epoks"), "{e}");
+        // Known fields, nested ones and explicit nulls of optional fields pass.
+        s.extra = serde_json::from_str(r#"{"hidden": [4], "train": {"epochs": 3}}"#).unwrap();
+        let c = with_extra(ModelKind::Mlp, &base, &s).unwrap();
+        assert_eq!((c.hidden, c.train.epochs), (vec![4], 3));
+        let nri = smg_gnn::NriConfig::default();
+        s.extra = serde_json::from_str(r#"{"encoder_dropout": null}"#).unwrap();
+        assert!(with_extra(ModelKind::NriRnn, &nri, &s).is_ok());
     }
 }

@@ -93,6 +93,9 @@ pub fn train(
         }
     };
     let (tr, va) = (to_model_units(train, &norm)?, to_model_units(valid, &norm)?);
+    if opts.spec.prediction_steps == 0 && opts.spec.kind != crate::registry::ModelKind::HoldLast {
+        return Err(ExpError::config("prediction_steps", "at least 1 step", 0));
+    }
     let windows = WindowSpec {
         context: opts.context,
         horizon: opts.spec.prediction_steps.max(1),
@@ -163,7 +166,9 @@ pub fn load(dir: &Path) -> Result<(ModelRecord, Box<dyn TrainedModel>)> {
 pub fn windows(rec: &ModelRecord, horizon: usize, stride: usize) -> WindowSpec {
     let ctx = registry::context_for(&rec.spec, rec.context);
     let mut w = eval::eval_spec(ctx, horizon, stride, None, rec.encoder_frames);
-    w.first_start = rec.context - ctx;
+    // The model's burn-in is the last `ctx` of the protocol's context frames (a record with
+    // a shorter context than the model reads gives windows the model then refuses).
+    w.first_start = rec.context.saturating_sub(ctx);
     w
 }
 
@@ -172,12 +177,19 @@ pub fn evaluate(dir: &Path, data: &Dataset, horizon: usize, stride: usize) -> Re
     let (rec, model) = load(dir)?;
     let ds = to_model_units(data, &rec.normalisation)?;
     let ds = registry::eval_data(&rec.spec, &ds)?;
+    // Original units² only when the state is one quantity: the MSE averages every state
+    // dimension, and position and velocity (springs) have no common unit.
+    let factor = if rec.normalisation.state.len() == 1 {
+        rec.normalisation.squared_error_factor(0)
+    } else {
+        None
+    };
     eval::evaluate(
         model.as_ref(),
         &ds,
         &windows(&rec, horizon, stride),
         64,
-        rec.normalisation.squared_error_factor(0),
+        factor,
     )
 }
 
@@ -232,13 +244,17 @@ pub fn predict(
     let shift = spec.first_start;
     spec.first_start = 0;
     spec.validate(ds.dims().frames)?;
-    let fb = ds.forecast_batch(
-        &spec,
-        &[smg_data::ForecastWindow {
-            sample,
-            start: start + shift,
-        }],
-    )?;
+    let start = start.checked_add(shift).ok_or_else(|| {
+        ExpError::config(
+            "--start",
+            format!(
+                "a frame index that leaves room for the window in {} frames",
+                ds.dims().frames
+            ),
+            start,
+        )
+    })?;
+    let fb = ds.forecast_batch(&spec, &[smg_data::ForecastWindow { sample, start }])?;
     let mut pred = model.predict(&fb.input)?;
     fb.input.check_prediction(model.name(), &pred)?;
     let mut truth = fb.target;

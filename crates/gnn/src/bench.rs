@@ -192,14 +192,18 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
     let model = Nri::new(cfg, dims)?;
     let mut store = model.store.clone();
     let shards = b.shards.clamp(1, b.batch);
-    let per = b.batch.div_ceil(shards);
+    // Shard k holds `sizes[k]` items: the batch split as evenly as it goes (the first
+    // `batch % shards` one larger), so the step times exactly `batch` items.
+    let sizes: Vec<usize> = (0..shards)
+        .map(|k| b.batch / shards + usize::from(k < b.batch % shards))
+        .collect();
     // One (input, target) per shard: contiguous batch items.
-    let parts: Vec<(ForecastInput, StateTensor)> = (0..shards)
-        .map(|k| {
-            let n = per.min(b.batch - (k * per).min(b.batch));
+    let parts: Vec<(ForecastInput, StateTensor)> = sizes
+        .iter()
+        .map(|&n| {
             random_input(
                 &TrainStepBench {
-                    batch: n.max(1),
+                    batch: n,
                     ..b.clone()
                 },
                 context,
@@ -245,8 +249,10 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
             r?;
         }
         grads.zero();
-        for g in &mut shard_grads {
-            g.scale(1.0 / shards as f32);
+        // Each shard's loss is its own mean: weighted by its share of the batch, the sum is
+        // the whole batch's mean.
+        for (g, &n) in shard_grads.iter_mut().zip(&sizes) {
+            g.scale(n as f32 / b.batch as f32);
             for (id, m) in g.iter() {
                 grads.accumulate(id, m);
             }
@@ -282,4 +288,41 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
         tape_mib: tape_elems as f64 * 4.0 / (1024.0 * 1024.0),
         peak_rss_mib: peak_rss_mib(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uneven_shards_time_exactly_the_batch() {
+        let small = TrainStepBench {
+            batch: 5,
+            nodes: 3,
+            enc_frames: 4,
+            dec_frames: 7,
+            enc_hidden: 8,
+            dec_hidden: 8,
+            steps: 1,
+            shards: 1,
+            threads: 1,
+            ..TrainStepBench::default()
+        };
+        let flop = |batch: usize, shards: usize| {
+            train_step(&TrainStepBench {
+                batch,
+                shards,
+                ..small.clone()
+            })
+            .unwrap()
+            .gflop_per_step
+        };
+        let (f1, f2, f3) = (flop(1, 1), flop(2, 1), flop(3, 1));
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+        // Five items on 4 shards are shards of 2, 1, 1, 1 (not 2, 2, 1 and an empty one
+        // padded to 1); on 2 shards 3 and 2.
+        assert!(close(flop(5, 4), f2 + 3.0 * f1));
+        assert!(close(flop(5, 2), f3 + f2));
+        assert!(close(flop(5, 5), 5.0 * f1));
+    }
 }

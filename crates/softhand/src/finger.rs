@@ -38,7 +38,7 @@ pub struct Segment {
 
 /// Finger geometry: segments from the clamped base to the tip, sampled points, cable offset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FingerGeometry {
     /// Segments from the base (arc length 0, clamped) to the tip.
     pub segments: Vec<Segment>,
@@ -175,7 +175,7 @@ impl FingerGeometry {
 
 /// Physical and numerical parameters of a finger simulation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FingerParams {
     /// Material.
     pub material: Material,

@@ -27,7 +27,7 @@ pub enum BendDirection {
 
 /// Placement of the fingers on the palm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Placement {
     /// Radius of the slot circle (mm).
     pub palm_radius: f64,
@@ -63,7 +63,7 @@ impl Placement {
 
 /// Timing of a trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Timing {
     /// Number of recorded frames.
     pub frames: usize,

@@ -12,7 +12,7 @@ pub const SILICONE_DENSITY: f64 = 1.07e-6;
 
 /// Isotropic linear elastic material.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Material {
     /// Young's modulus E in kPa.
     pub young_kpa: f64,

@@ -116,7 +116,7 @@ pub struct WaveParams {
 
 /// Ranges of the randomised motion parameters and the δ mapping.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct MotionSpec {
     /// Smallest cable displacement δ_min (mm).
     pub delta_min: f64,

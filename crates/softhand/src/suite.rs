@@ -126,7 +126,7 @@ pub const TESTSET0_FAMILY: MotionFamily = MotionFamily::SinSinSin;
 
 /// Settings of the suite (defaults = the documented thesis suite).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SuiteConfig {
     /// Global seed.
     pub seed: u64,
@@ -465,9 +465,14 @@ fn assemble(cfg: &SuiteConfig, outs: Vec<SampleOut>) -> Result<Dataset> {
 ///     serde_json::from_str(r#"{"slots": [0, 3, 6], "young_kpa": 400, "samples": 2}"#).unwrap();
 /// assert_eq!(run.slots, vec![0, 3, 6]);
 /// assert_eq!(run.poisson, 0.45);
+/// // A misspelt field is an error naming it, not a silent default.
+/// let typo = serde_json::from_str::<smg_softhand::suite::HandRun>(r#"{"sampels": 2}"#);
+/// assert!(typo.unwrap_err().to_string().contains("unknown field `sampels`"));
+/// let nested = r#"{"suite": {"timing": {"frame": 100}}}"#;
+/// assert!(serde_json::from_str::<smg_softhand::suite::HandRun>(nested).is_err());
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct HandRun {
     /// Occupied slots 0..12 (1 to 12 fingers), in node order; hands with fewer than 4 fingers
     /// are zero-padded to 4 finger slots (12 nodes) like Testset 3.
