@@ -206,6 +206,23 @@ pub fn springs_check_with(
     progress: &(dyn Fn(&SpringsEpoch) + Sync),
 ) -> Result<SpringsReport, GnnError> {
     let t0 = std::time::Instant::now();
+    // Without test edges every labelling scores 0 and its complement 1: the check would pass.
+    for (field, value) in [("train", c.train), ("valid", c.valid), ("test", c.test)] {
+        if value == 0 {
+            return Err(GnnError::Config {
+                field,
+                value: "0".into(),
+                expected: "at least 1 trajectory",
+            });
+        }
+    }
+    if !(0.0..=1.0).contains(&c.required_accuracy) {
+        return Err(GnnError::Config {
+            field: "required_accuracy",
+            value: c.required_accuracy.to_string(),
+            expected: "an accuracy in [0, 1]",
+        });
+    }
     guard_checkpoint(c)?;
     let cfg = SpringsConfig {
         balls: c.balls,
@@ -323,5 +340,31 @@ fn guard_checkpoint(c: &SpringsCheck) -> Result<(), GnnError> {
         }
         smg_nn::checkpoint::write_atomic(&sidecar, text.as_bytes())?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_check_that_could_not_fail_is_refused() {
+        for c in [
+            SpringsCheck {
+                test: 0,
+                ..SpringsCheck::default()
+            },
+            SpringsCheck {
+                train: 0,
+                ..SpringsCheck::default()
+            },
+            SpringsCheck {
+                required_accuracy: f64::NAN,
+                ..SpringsCheck::default()
+            },
+        ] {
+            let e = springs_check(&c).unwrap_err().to_string();
+            assert!(e.contains("invalid NRI configuration"), "{e}");
+        }
     }
 }
