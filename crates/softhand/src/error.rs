@@ -40,6 +40,14 @@ pub enum SoftHandError {
     /// Building a data set failed in the data crate.
     #[error("data set assembly failed: {0}")]
     Data(String),
+    /// A configuration file is not what it should be (not JSON, a misspelt or mistyped field).
+    #[error("{path}: {message}")]
+    BadConfig {
+        /// The file.
+        path: String,
+        /// What is wrong (serde names the field, line and column).
+        message: String,
+    },
     /// Reading or writing a file failed.
     #[error("i/o error on {path}: {message}")]
     Io {

@@ -511,7 +511,10 @@ impl HandRun {
             message: m,
         };
         let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
-        serde_json::from_str(&text).map_err(|e| io(format!("invalid hand JSON: {e}")))
+        serde_json::from_str(&text).map_err(|e| SoftHandError::BadConfig {
+            path: path.display().to_string(),
+            message: format!("not a hand description (smg_softhand::suite::HandRun): {e}"),
+        })
     }
 
     /// Simulates the hand `samples` times (trajectory streams 0..samples under `suite.seed`).

@@ -130,3 +130,17 @@ fn invalid_commands_and_hands_are_rejected() {
     };
     assert!(bad.validate().is_err());
 }
+
+#[test]
+fn a_misspelt_hand_file_names_the_file_and_the_field() {
+    let path = std::env::temp_dir().join(format!("smg-hand-typo-{}.json", std::process::id()));
+    std::fs::write(&path, r#"{"slots": [0, 4, 8], "youngs_kpa": 50}"#).unwrap();
+    let err = smg_softhand::suite::HandRun::from_json_file(&path).unwrap_err();
+    std::fs::remove_file(&path).unwrap();
+    let msg = err.to_string();
+    assert!(matches!(err, SoftHandError::BadConfig { .. }), "{msg}");
+    assert!(
+        msg.contains("smg-hand-typo") && msg.contains("unknown field `youngs_kpa`"),
+        "{msg}"
+    );
+}
