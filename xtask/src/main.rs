@@ -306,8 +306,8 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
 /// a dependency added to this xtask or the `smg` CLI retrains nothing — and the lines of the
 /// tools' manifests that set features (cargo unifies features across the build, so a feature a
 /// tool turns on can change how a keyed crate's dependency is compiled). All as committed at
-/// `HEAD`, plus a `+dirty-…` hash when the working tree differs; and the compiler's
-/// `rustc -vV` (`$RUSTC` if set), which is no file of the checkout.
+/// `HEAD`, plus a `+dirty-…` hash when the working tree differs; and `rustc -vV` of the
+/// compiler that built this binary (recorded by `build.rs`), which is no file of the checkout.
 fn build_version(root: &Path, keyed: &[String]) -> String {
     let tools: Vec<String> = std::fs::read_dir(root.join("crates"))
         .map(|d| {
@@ -347,16 +347,9 @@ fn build_version(root: &Path, keyed: &[String]) -> String {
         }
         Some(text)
     };
-    // The compiler: another rustc (or LLVM) may generate other floating-point code.
-    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
-    let compiler = std::process::Command::new(&rustc)
-        .arg("-vV")
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| format!("{rustc}: not runnable"));
-    let with_compiler = |t: String| format!("{t}== rustc -vV\n{compiler}\n");
+    // The compiler that built this binary, in which the cells train (build.rs): another rustc
+    // (or LLVM) may generate other floating-point code.
+    let with_compiler = |t: String| format!("{t}== rustc -vV\n{}\n", env!("SMG_RUSTC_VV"));
     let committed = inputs(Some("HEAD")).map(with_compiler);
     let now = with_compiler(inputs(None).unwrap_or_default());
     let mut v = match &committed {
@@ -914,6 +907,12 @@ fn regress_cmd(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_build_key_knows_the_compiler_that_built_this_binary() {
+        let vv = env!("SMG_RUSTC_VV");
+        assert!(vv.starts_with("rustc ") && vv.contains("host: "), "{vv}");
+    }
 
     const LOCK: &str = r#"version = 4
 

@@ -23,6 +23,7 @@ pub enum SegmentKind {
 
 /// One stretch of constant rectangular section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Segment {
     /// Hinge or block.
     pub kind: SegmentKind,
