@@ -55,7 +55,7 @@ enum Cmd {
         /// edge-types.
         #[arg(long, num_args = 1..)]
         only: Vec<String>,
-        /// Results root (the run writes to <out>/<profile>/).
+        /// Results root (the run writes to OUT/PROFILE/).
         #[arg(long, default_value = "results")]
         out: PathBuf,
         /// Do not draw progress bars.
@@ -122,7 +122,7 @@ struct RunSel {
     /// Experiments of the run (as for `experiments`; default: all).
     #[arg(long, num_args = 1..)]
     only: Vec<String>,
-    /// The run's results root (<out>/<profile>/).
+    /// The run's results root (OUT/PROFILE/).
     #[arg(long, default_value = "results")]
     out: PathBuf,
 }
@@ -141,7 +141,7 @@ enum ArchiveCmd {
     Save {
         #[command(flatten)]
         run: RunSel,
-        /// The archive root (<archive>/<profile>/), committed with the code.
+        /// The archive root (ARCHIVE/PROFILE/), committed with the code.
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
         /// Remove archived cells superseded by the current plan (same model and seed, another
@@ -160,7 +160,7 @@ enum ArchiveCmd {
     Status {
         #[command(flatten)]
         run: RunSel,
-        /// The archive root (<archive>/<profile>/).
+        /// The archive root (ARCHIVE/PROFILE/).
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
     },
@@ -170,10 +170,10 @@ enum ArchiveCmd {
         /// The profile of the run.
         #[arg(long, default_value = "paper")]
         profile: String,
-        /// The run's results root (<out>/<profile>/).
+        /// The run's results root (OUT/PROFILE/).
         #[arg(long, default_value = "results")]
         out: PathBuf,
-        /// The archive root (<archive>/<profile>/).
+        /// The archive root (ARCHIVE/PROFILE/).
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
     },

@@ -9,8 +9,8 @@ use smg_experiments::standalone;
 /// Print the edge-type probabilities an NRI model infers from a sample's encoder frames.
 ///
 /// Edges are in NRI order: edge e = (i, j), i ≠ j, row-major, receiver i, sender j. The JSON
-/// output holds `probs` [E][K], the most probable type per edge, and the N × N matrix of
-/// those types (`matrix[i][j]`: receiver i, sender j), and `present` [N], the sample's node
+/// output holds `probs` (E × K), the most probable type per edge, and the N × N matrix of
+/// those types (`matrix[i][j]`: receiver i, sender j), and `present` (N), the sample's node
 /// mask (edges of an absent node carry no information; the text output shows them as `-`).
 #[derive(Debug, Args)]
 pub struct InferGraphArgs {

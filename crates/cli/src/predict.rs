@@ -11,7 +11,7 @@ use smg_experiments::standalone;
 ///
 /// The model sees the context frames START … START + context − 1 (its own burn-in out of
 /// them) and the known actions; output rows: step, frame, node, predicted state…, true
-/// state… (CSV), or JSON with `prediction` and `truth` [H][N][Ds].
+/// state… (CSV), or JSON with `prediction` and `truth` (H × N × Ds).
 #[derive(Debug, Args)]
 pub struct PredictArgs {
     /// Model directory (written by `smg train`).

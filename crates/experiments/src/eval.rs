@@ -120,7 +120,15 @@ pub fn evaluate(
     }
     let d = ds.dims();
     let mut steps = StepAccumulator::new(spec.horizon, d.state_dims);
-    let mut dist = DistAccumulator::new(spec.horizon, d.state_dims, DEFAULT_MIN_TRAVEL)?;
+    // MSE_dist over the position: the data's first quantity (the soft hand's whole 3-D state;
+    // the springs' 2-D position, not its velocity).
+    let position_dims = ds.quantities().first().map_or(d.state_dims, |q| q.dims);
+    let mut dist = DistAccumulator::over_position(
+        spec.horizon,
+        d.state_dims,
+        position_dims,
+        DEFAULT_MIN_TRAVEL,
+    )?;
     let mut confusions: Vec<Confusion> = Vec::new();
     let mut num_types = None;
     let mut graph = None;

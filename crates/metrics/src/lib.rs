@@ -75,6 +75,6 @@ pub use edges::{
 pub use error::{MetricsError, Result};
 pub use position::{
     DEFAULT_MIN_TRAVEL, DistAccumulator, ErrorUnit, MmScale, MseDist, PositionReport,
-    PredictionView, StepAccumulator, StepErrors, mse_dist, step_errors,
+    PredictionView, StepAccumulator, StepErrors, mse_dist, mse_dist_over, step_errors,
 };
 pub use stats::{SeedSummary, T_975, Z_975, t_quantile_975};

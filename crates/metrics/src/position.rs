@@ -369,7 +369,7 @@ fn expect_normalised(unit: ErrorUnit) -> Result<()> {
 ///
 /// For a valid node `(b, n)` and a window of the first `k` predicted steps:
 ///
-/// * its MSE over the window: `m_{b,n}(k) = Σ_{t=1..k} Σ_d (p[b,t,n,d] − y[b,t,n,d])² / (k·D)`;
+/// * its MSE over the window: `m_{b,n}(k) = Σ_{t=1..k} Σ_{d<P} (p[b,t,n,d] − y[b,t,n,d])² / (k·P)`;
 /// * the distance it actually travelled over the same window, as a path length starting at the
 ///   last context frame `y[b,0,n]`: `L_{b,n}(k) = Σ_{t=1..k} ‖y[b,t,n] − y[b,t−1,n]‖₂`;
 /// * `MSE_dist(k) = (1/|M_k|) Σ_{(b,n)∈M_k} m_{b,n}(k) / L_{b,n}(k)` with
@@ -381,6 +381,13 @@ fn expect_normalised(unit: ErrorUnit) -> Result<()> {
 /// `X_1` is the last context frame, so a window of `k` predicted steps has `k` step lengths and
 /// `MSE_dist(1)` is defined. Nodes that did not move (`L ≤ min_travel`) are excluded from both
 /// sum and count; if no node moved, the value is `None`.
+///
+/// Both the error and the travelled distance are taken over the node's *position*: its first `P`
+/// state coordinates (`P ≤ D`). For the soft hand the whole state is the 3-D position
+/// (`P = D = 3`); for a state such as NRI springs' `[position, velocity]` only the position has a
+/// distance travelled, and mixing velocity errors into a ratio to a path length would give a
+/// number with no unit. [`mse_dist`] takes every coordinate as position; [`mse_dist_over`] and
+/// [`DistAccumulator::over_position`] take the first `P`.
 ///
 /// Units: squared error over length, so in normalised units it converts to mm by the factor `s`
 /// (not `s²`); see [`MmScale`].
@@ -411,7 +418,21 @@ pub fn mse_dist(
     last_context: &[f32],
     min_travel: f64,
 ) -> Result<MseDist> {
-    let mut acc = DistAccumulator::new(view.horizon, view.dims, min_travel)?;
+    mse_dist_over(view, last_context, view.dims, min_travel)
+}
+
+/// [`mse_dist`] over the position only: the first `position_dims` of the `D` state coordinates
+/// (both the squared error and the travelled distance; see [`MseDist`]). `last_context` is still
+/// the whole `[B, N, D]` state. Fails with [`MetricsError::InvalidParameter`] unless
+/// `1 ≤ position_dims ≤ D`.
+pub fn mse_dist_over(
+    view: &PredictionView<'_>,
+    last_context: &[f32],
+    position_dims: usize,
+    min_travel: f64,
+) -> Result<MseDist> {
+    let mut acc =
+        DistAccumulator::over_position(view.horizon, view.dims, position_dims, min_travel)?;
     acc.add(view, last_context)?;
     acc.finish()
 }
@@ -421,6 +442,7 @@ pub fn mse_dist(
 #[derive(Debug, Clone, PartialEq)]
 pub struct DistAccumulator {
     dims: usize,
+    position_dims: usize,
     min_travel: f64,
     sum: Vec<f64>,
     included: Vec<usize>,
@@ -428,9 +450,30 @@ pub struct DistAccumulator {
 }
 
 impl DistAccumulator {
-    /// An empty accumulator for batches with `horizon` steps and `dims` coordinates. Fails
-    /// unless `min_travel` is finite and ≥ 0.
+    /// An empty accumulator for batches with `horizon` steps and `dims` coordinates, all of
+    /// them position. Fails unless `min_travel` is finite and ≥ 0.
     pub fn new(horizon: usize, dims: usize, min_travel: f64) -> Result<Self> {
+        Self::over_position(horizon, dims, dims.max(1), min_travel)
+    }
+
+    /// An empty accumulator for batches with `horizon` steps and `dims` state coordinates of
+    /// which the first `position_dims` are the position that errors and travelled distances
+    /// are measured over (see [`MseDist`]). Fails unless `1 ≤ position_dims ≤ max(dims, 1)`
+    /// and `min_travel` is finite and ≥ 0.
+    pub fn over_position(
+        horizon: usize,
+        dims: usize,
+        position_dims: usize,
+        min_travel: f64,
+    ) -> Result<Self> {
+        if position_dims == 0 || position_dims > dims.max(1) {
+            return Err(MetricsError::InvalidParameter {
+                name: "position_dims",
+                reason: format!(
+                    "need 1 ≤ position_dims ≤ {dims} (the state dims), found {position_dims}"
+                ),
+            });
+        }
         if !(min_travel.is_finite() && min_travel >= 0.0) {
             return Err(MetricsError::InvalidParameter {
                 name: "min_travel",
@@ -439,6 +482,7 @@ impl DistAccumulator {
         }
         Ok(Self {
             dims,
+            position_dims,
             min_travel,
             sum: vec![0.0; horizon],
             included: vec![0; horizon],
@@ -457,24 +501,24 @@ impl DistAccumulator {
             &[("B", view.batch), ("N", view.nodes), ("D", view.dims)],
         )?;
         check_finite("last_context", last_context)?;
-        let (h, d) = (view.horizon, view.dims);
+        let (h, d, p) = (view.horizon, view.dims, self.position_dims);
         for b in 0..view.batch {
             for n in 0..view.nodes {
                 if !view.is_valid(b, n) {
                     continue;
                 }
                 let c = (b * view.nodes + n) * d;
-                let mut prev = &last_context[c..c + d];
+                let mut prev = &last_context[c..c + p];
                 let mut sse = 0.0f64;
                 let mut travel = 0.0f64;
                 for t in 0..h {
                     let i = view.at(b, t, n);
-                    let y = &view.target[i..i + d];
-                    sse += squared_distance(&view.pred[i..i + d], y);
+                    let y = &view.target[i..i + p];
+                    sse += squared_distance(&view.pred[i..i + p], y);
                     travel += distance(y, prev);
                     prev = y;
                     if travel > self.min_travel {
-                        let m = sse / ((t + 1) * d) as f64;
+                        let m = sse / ((t + 1) * p) as f64;
                         self.sum[t] += m / travel;
                         self.included[t] += 1;
                     }
@@ -661,6 +705,39 @@ mod tests {
         assert!(MmScale::from_min_max(1.0, 1.0).is_err());
         assert!(MmScale::from_min_max(f64::NAN, 1.0).is_err());
         assert!(MmScale::from_mm_per_unit(-2.0).is_err());
+    }
+
+    /// `MSE_dist` over the position of a `[position, velocity]` state: the velocity's error and
+    /// its change are in neither the squared error nor the travelled distance.
+    #[test]
+    fn mse_dist_over_the_position_only() {
+        // B = 1, H = 2, N = 1, D = 2 (x, v); the position is dim 0.
+        // context x = 0; target x = [1, 3] → L(1) = 1, L(2) = 3.
+        // pred x = [2, 3] → squared errors 1, 0; the velocity is off by 10 everywhere.
+        let ctx = [0.0f32, 50.0];
+        let target = [1.0f32, 0.0, 3.0, -40.0];
+        let pred = [2.0f32, 10.0, 3.0, -30.0];
+        let v = PredictionView::new(&pred, &target, 1, 2, 1, 2);
+        let d = mse_dist_over(&v, &ctx, 1, 0.0).unwrap();
+        assert_eq!(d.at(1).unwrap(), Some(1.0));
+        assert_eq!(d.at(2).unwrap(), Some(0.5 / 3.0));
+        // The same numbers as a 1-D state of the position alone.
+        let (c1, t1, p1) = ([0.0f32], [1.0f32, 3.0], [2.0f32, 3.0]);
+        let one = PredictionView::new(&p1, &t1, 1, 2, 1, 1);
+        assert_eq!(mse_dist(&one, &c1, 0.0).unwrap(), d);
+        // Over all dims the velocity dominates both sums.
+        let all = mse_dist(&v, &ctx, 0.0).unwrap();
+        assert_ne!(all, d);
+        assert_eq!(mse_dist_over(&v, &ctx, 2, 0.0).unwrap(), all);
+        for bad in [0, 3] {
+            assert!(matches!(
+                mse_dist_over(&v, &ctx, bad, 0.0),
+                Err(MetricsError::InvalidParameter {
+                    name: "position_dims",
+                    ..
+                })
+            ));
+        }
     }
 
     /// Hand-computed `MSE_dist` with a node that never moves (excluded, not divided by zero), a
