@@ -153,6 +153,12 @@ enum ArchiveCmd {
         /// to the history).
         #[arg(long)]
         no_checkpoints: bool,
+        /// Save even though the archive's manifest records other keyed code (`cargo xtask
+        /// code-versions`): this checkout takes the archive over. Without it such a save is
+        /// refused, since its cells would be keyed differently from the archive's (and
+        /// `--prune` would delete the archive's).
+        #[arg(long)]
+        new_code: bool,
     },
     /// Show where every planned cell of a run stands, locally and in the archive: finished,
     /// training (epochs done, best epoch and its validation loss, epochs since, age of the
@@ -584,9 +590,14 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             archive,
             prune,
             no_checkpoints,
+            new_code,
         } => {
             let (p, _) = load_profile(&root, &sel.profile)?;
             let code = code_versions(&root);
+            if !new_code {
+                let to = resolve(&cwd, &archive).join(&p.name);
+                check_archive_code(&to.join(archive::MANIFEST), &code)?;
+            }
             let dirty: Vec<&str> = code
                 .iter()
                 .filter(|(_, v)| v.contains("+dirty"))
@@ -674,16 +685,13 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             if let Ok(text) = std::fs::read_to_string(&manifest)
                 && let Ok(m) = serde_json::from_str::<serde_json::Value>(&text)
             {
-                let differ: Vec<String> = res
-                    .code
-                    .iter()
-                    .filter(|(k, v)| m["code"][k.as_str()].as_str() != Some(v.as_str()))
-                    .map(|(k, _)| k.clone())
-                    .collect();
+                let differ = differing_code(&m, &res.code);
                 if !differ.is_empty() {
                     println!(
                         "the archive was saved at revision {} with other versions of: {} \
-                         (`cargo xtask code-versions`)",
+                         (`cargo xtask code-versions`): its cells are another run's, which \
+                         this checkout neither continues nor may save over without \
+                         --new-code (runs/README.md says how to run and save it pinned)",
                         m["revision"].as_str().unwrap_or("?"),
                         differ.join(", ")
                     );
@@ -713,6 +721,62 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// Refuses to save into an archive whose manifest (`path`) records keyed code other than
+/// `code`: the archive belongs to a run pinned at another revision (see `runs/README.md`), whose
+/// cells this checkout would key differently. No manifest (a new archive) passes.
+fn check_archive_code(path: &Path, code: &BTreeMap<String, String>) -> anyhow::Result<()> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => {
+            return Err(e).with_context(|| {
+                format!(
+                    "reading the archive's manifest {} (to compare its code versions; \
+                     --new-code saves without comparing)",
+                    path.display()
+                )
+            });
+        }
+    };
+    let m: serde_json::Value = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: not a manifest written by `archive save` (its code versions cannot be \
+             compared; --new-code saves and rewrites it)",
+            path.display()
+        )
+    })?;
+    let differ = differing_code(&m, code);
+    if differ.is_empty() {
+        return Ok(());
+    }
+    let rev = m["revision"].as_str().unwrap_or("(no revision recorded)");
+    let short: String = rev.chars().take(12).collect();
+    let what = if differ == ["build"] {
+        "only the build key differs (compiler, Cargo.lock or code-generation flags), but that \
+         changes every cell's key too"
+            .to_string()
+    } else {
+        format!("other versions of: {}", differ.join(", "))
+    };
+    bail!(
+        "{}: the archive was saved at revision {rev} with keyed code other than this checkout's \
+         ({what}; `cargo xtask code-versions`), so this checkout would archive its cells under \
+         other keys. Save it with that revision's xtask: `git worktree add ../pinned {short} && \
+         cd ../pinned && CARGO_TARGET_DIR=../pinned-target cargo build --release -p xtask`, then \
+         `../pinned-target/release/xtask archive save …` (see runs/README.md); or pass \
+         --new-code to take the archive over for this code",
+        path.display()
+    )
+}
+
+/// The keyed parts of `code` whose version the manifest `m` records differently (or not at all).
+fn differing_code(m: &serde_json::Value, code: &BTreeMap<String, String>) -> Vec<String> {
+    code.iter()
+        .filter(|(k, v)| m["code"][k.as_str()].as_str() != Some(v.as_str()))
+        .map(|(k, _)| k.clone())
+        .collect()
 }
 
 /// The plan of a run as `--report-only` reads it: its results, its keyed cells and the run's
@@ -907,6 +971,50 @@ fn regress_cmd(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("smg-xtask-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn saving_over_an_archive_of_other_keyed_code_is_refused() {
+        let d = temp_dir("manifest");
+        let path = d.join("archive.json");
+        let code: BTreeMap<String, String> = [("gnn", "aaaa"), ("nn", "bbbb"), ("build", "cccc")]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        // No manifest yet: a new archive.
+        check_archive_code(&path, &code).unwrap();
+        let write = |gnn: &str, build: &str| {
+            let m = serde_json::json!({
+                "revision": "0123456789abcdef0123",
+                "code": {"gnn": gnn, "nn": "bbbb", "build": build},
+            });
+            std::fs::write(&path, m.to_string()).unwrap();
+        };
+        write("aaaa", "cccc");
+        check_archive_code(&path, &code).unwrap();
+        write("ffff", "cccc");
+        let e = format!("{:#}", check_archive_code(&path, &code).unwrap_err());
+        assert!(e.contains("other versions of: gnn"), "{e}");
+        assert!(e.contains("0123456789abcdef0123"), "{e}");
+        assert!(e.contains("git worktree add ../pinned 0123456789ab"), "{e}");
+        assert!(e.contains("--new-code"), "{e}");
+        write("aaaa", "dddd");
+        let e = format!("{:#}", check_archive_code(&path, &code).unwrap_err());
+        assert!(e.contains("only the build key differs"), "{e}");
+        std::fs::write(&path, "{ not json").unwrap();
+        let e = format!("{:#}", check_archive_code(&path, &code).unwrap_err());
+        assert!(
+            e.contains("not a manifest written by `archive save`"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&d).unwrap();
+    }
 
     #[test]
     fn the_build_key_knows_the_compiler_that_built_this_binary() {
