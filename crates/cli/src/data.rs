@@ -98,9 +98,10 @@ pub struct ExportNpyArgs {
     /// Output directory.
     #[arg(long)]
     pub dir: PathBuf,
-    /// Split name in the file names.
-    #[arg(long, default_value = "train")]
-    pub split: String,
+    /// Split name in the file names (`loc_{split}{suffix}.npy`); default: the input file's
+    /// name without `.smg`, so `test_springs5.smg` becomes `loc_test_springs5.npy`.
+    #[arg(long)]
+    pub split: Option<String>,
     /// Suffix in the file names.
     #[arg(long, default_value = "")]
     pub suffix: String,
@@ -314,7 +315,22 @@ fn export(a: &ExportNpyArgs) -> Result<()> {
             DtypeArg::F32 => NpyFloat::F32,
         },
     };
-    let written = export_npy(&ds, &a.dir, &a.split, &a.suffix, &opts)
+    let split = match &a.split {
+        Some(s) => s.clone(),
+        None => a
+            .input
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .filter(|s| !s.is_empty())
+            .map(str::to_string)
+            .with_context(|| {
+                format!(
+                    "{}: no file name to name the .npy files after; give --split",
+                    a.input.display()
+                )
+            })?,
+    };
+    let written = export_npy(&ds, &a.dir, &split, &a.suffix, &opts)
         .with_context(|| format!("cannot export {} to {}", a.input.display(), a.dir.display()))?;
     for p in written {
         println!("wrote {}", p.display());

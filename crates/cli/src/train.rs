@@ -290,6 +290,67 @@ fn guard_resume(out: &Path, req: &serde_json::Value) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
+/// What of `--out` existed before this run touched it, so that a training refused before its
+/// first checkpoint can leave the file system as it found it.
+struct OutBefore {
+    /// `--out` and its ancestors that did not exist, deepest first.
+    created: Vec<PathBuf>,
+    /// Whether `--out/model` existed.
+    model_dir: bool,
+    /// Whether the request file existed.
+    request: bool,
+}
+
+impl OutBefore {
+    fn look(out: &Path) -> Self {
+        let mut created = Vec::new();
+        let mut p = Some(out);
+        while let Some(d) = p {
+            if d.as_os_str().is_empty() || d.exists() {
+                break;
+            }
+            created.push(d.to_path_buf());
+            p = d.parent();
+        }
+        Self {
+            created,
+            model_dir: out.join("model").exists(),
+            request: out.join(REQUEST_FILE).exists(),
+        }
+    }
+
+    /// Removes what this run added, unless a training has started in `out` (a checkpoint or a
+    /// model record exists). Only ever removes the request file this run wrote and directories
+    /// that are empty.
+    fn undo(&self, out: &Path) {
+        let started = out.join(standalone::MODEL_RECORD).is_file()
+            || out.join("model").join(TRAIN_CHECKPOINT).is_file();
+        if started {
+            return;
+        }
+        if !self.request {
+            let _ = std::fs::remove_file(out.join(REQUEST_FILE));
+        }
+        if !self.model_dir {
+            // remove_dir refuses a non-empty directory: nothing but emptiness is removed.
+            let _ = std::fs::remove_dir(out.join("model"));
+        }
+        for d in &self.created {
+            let _ = std::fs::remove_dir(d);
+        }
+    }
+}
+
+/// Whether a training error comes from the family's configuration (what `--config` overrides).
+fn is_config_error(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<smg_experiments::ExpError>(),
+            Some(smg_experiments::ExpError::Config { .. })
+        )
+    })
+}
+
 /// Reads the record of a model directory written by `smg train` (without loading the model),
 /// for checking options against it before the work starts.
 pub fn model_record(dir: &Path) -> anyhow::Result<standalone::ModelRecord> {
@@ -365,6 +426,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             );
         }
     }
+    let before = OutBefore::look(&a.out);
     guard_resume(&a.out, &request(&a, &settings.extra)?)?;
     let spec = ModelSpec::new(kind, a.supervised, a.edge_types, a.prediction_steps);
     eprintln!(
@@ -388,6 +450,16 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             progress: true,
         },
     )
+    .map_err(|e| {
+        // Refused before anything was trained (e.g. a --config of the wrong shape): leave no
+        // trace of this run, so the directory is not mistaken for a started training.
+        before.undo(&a.out);
+        let e = anyhow::Error::from(e);
+        match &a.config {
+            Some(p) if is_config_error(&e) => e.context(format!("--config {}", p.display())),
+            _ => e,
+        }
+    })
     .with_context(|| format!("training {}", a.model.kind().name()))?;
     println!(
         "{}: {} parameters, {} epochs (best: epoch {}), {:.1} s → {}",

@@ -140,6 +140,18 @@ fn springs_import_inspect_export_round_trip() {
         s(&again),
     ]);
     assert_eq!(Dataset::load(&again).unwrap(), back);
+    // Without --split the files are named after the input: a test set stays a test set.
+    let named = d.join("named");
+    let printed = ok(&[
+        "data",
+        "export-npy",
+        s(&d.join("test_springs5.smg")),
+        "--dir",
+        s(&named),
+    ]);
+    assert!(named.join("loc_test_springs5.npy").is_file(), "{printed}");
+    assert!(named.join("edges_test_springs5.npy").is_file(), "{printed}");
+    assert!(!named.join("loc_train.npy").exists(), "{printed}");
 }
 
 #[test]

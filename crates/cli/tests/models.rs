@@ -224,6 +224,20 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
     std::fs::write(&cfg, r#"{"input": {"state_frams": 3}}"#).unwrap();
     let e = err(&["--context", "10", "--config", s(&cfg)]);
     assert!(e.contains("input.state_frams"), "{e}");
+    // A --config of the wrong shape is refused naming --config, and leaves nothing behind
+    // (neither the request file, nor the model directory, nor --out's new parents).
+    let shape = d.join("shape.json");
+    std::fs::write(&shape, r#"{"ridges": "none"}"#).unwrap();
+    let deep = d.join("new").join("parent").join("lin");
+    let mut v = base(&["--context", "10", "--config", s(&shape)]);
+    let at = v.iter().position(|x| x == "--out").unwrap();
+    v[at + 1] = s(&deep).to_string();
+    let e = fails(&v.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(e.contains("--config") && e.contains("shape.json"), "{e}");
+    assert!(
+        !lin.exists() && !d.join("new").exists(),
+        "a refused training must leave nothing behind"
+    );
     let hand = d.join("hand.json");
     std::fs::write(&hand, r#"{"sampels": 2}"#).unwrap();
     let e = fails(&[
