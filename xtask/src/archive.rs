@@ -127,7 +127,8 @@ fn read_checkpoint(path: &Path) -> anyhow::Result<smg_nn::Checkpoint> {
 /// side; `None` for the archive, where a cell counts as finished when it holds its records and
 /// no model): finished, trained with evaluations pending, not started, or for a cell in
 /// training its checkpoint's epochs, best epoch and epochs without improvement against
-/// `patience`, and the checkpoint's age.
+/// `patience`, the hours trained (summed over resumptions; not recorded by format-1
+/// checkpoints) and the checkpoint's age.
 pub fn describe(
     dir: &Path,
     now: std::time::SystemTime,
@@ -168,6 +169,11 @@ pub fn describe(
         if let Some(p) = patience {
             line.push_str(&format!(" (patience {p})"));
         }
+    }
+    if let Some(t) = &ck.train
+        && t.seconds > 0.0
+    {
+        line.push_str(&format!("; {:.1} h trained", t.seconds / 3600.0));
     }
     let age = std::fs::metadata(&path)
         .and_then(|m| m.modified())
@@ -964,6 +970,7 @@ mod tests {
             bad_epochs: 2,
             stopped: false,
             best: Vec::new(),
+            seconds: 0.0,
         };
         let save = |t: smg_nn::TrainState| {
             let ck = smg_nn::Checkpoint {
@@ -989,11 +996,21 @@ mod tests {
             epochs_done: 12,
             bad_epochs: 5,
             stopped: true,
-            ..state
+            ..state.clone()
         });
         let line = describe(&dir, now, Some(State::Unfinished), Some(5)).unwrap();
         assert!(
             line.starts_with("stopped early after 12 epochs, not yet recorded; best epoch 7"),
+            "{line}"
+        );
+        // Format 2 records the time trained (format 1's checkpoints show none).
+        save(smg_nn::TrainState {
+            seconds: 5400.0,
+            ..state.clone()
+        });
+        let line = describe(&dir, now, Some(State::Unfinished), Some(5)).unwrap();
+        assert!(
+            line.contains("(patience 5); 1.5 h trained; checkpoint written"),
             "{line}"
         );
         // A torn checkpoint is an error naming the file.

@@ -92,7 +92,7 @@ fn training_is_deterministic_with_a_seed() {
     let data = common::soft_hand(2, 20);
     let a = MlpModel::fit(&data, &data, &mlp_cfg(3), &FitOptions::default()).unwrap();
     let b = MlpModel::fit(&data, &data, &mlp_cfg(3), &FitOptions::default()).unwrap();
-    assert_eq!(a.report.train, b.report.train);
+    assert_eq!(without_time(&a.report.train), without_time(&b.report.train));
     let spec = WindowSpec::new(6, 4);
     let batch = common::batch(&data, &spec);
     assert_eq!(
@@ -102,12 +102,12 @@ fn training_is_deterministic_with_a_seed() {
     let mut other = mlp_cfg(3);
     other.train.seed = 1;
     let c = MlpModel::fit(&data, &data, &other, &FitOptions::default()).unwrap();
-    assert_ne!(a.report.train, c.report.train);
+    assert_ne!(without_time(&a.report.train), without_time(&c.report.train));
 
     let cfg = lstm_cfg(LstmVariant::Single, 2);
     let a = LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
     let b = LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
-    assert_eq!(a.report.train, b.report.train);
+    assert_eq!(without_time(&a.report.train), without_time(&b.report.train));
     let spec = WindowSpec::new(8, 4);
     let batch = common::batch(&data, &spec);
     assert_eq!(
@@ -268,7 +268,7 @@ fn sharded_training_is_deterministic_and_trains() {
     cfg.train.shards = 2;
     let a = LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
     let b = LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).unwrap();
-    assert_eq!(a.report.train, b.report.train);
+    assert_eq!(without_time(&a.report.train), without_time(&b.report.train));
     let (first, last) = fall(&a.report);
     assert!(last < first / 5.0, "{first} → {last}");
     cfg.train.shards = 0;
@@ -321,4 +321,9 @@ fn the_per_sample_window_limit_reaches_the_window_spec() {
     let back: Windows =
         serde_json::from_str(r#"{"horizon":5,"stride":2,"first_start":0}"#).unwrap();
     assert_eq!(back, all);
+}
+
+/// A training report without its wall time (the one field that is not deterministic).
+fn without_time(r: &Option<smg_nn::TrainReport>) -> Option<smg_nn::TrainReport> {
+    r.as_ref().map(smg_nn::TrainReport::without_time)
 }

@@ -342,7 +342,8 @@ fn summary(t: Option<&smg_nn::TrainReport>) -> FitSummary {
         best_epoch: t.and_then(|t| t.best_epoch),
         best_valid: t.map(|t| t.best_valid).filter(|v| v.is_finite()),
         stopped_early: t.is_some_and(|t| t.stopped_early),
-        seconds: 0.0,
+        // The training loop's epochs, summed over every process that ran them.
+        seconds: t.map_or(0.0, |t| t.seconds),
     }
 }
 

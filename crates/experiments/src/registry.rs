@@ -239,7 +239,9 @@ pub struct FitSummary {
     pub best_valid: Option<f64>,
     /// Whether early stopping ended training.
     pub stopped_early: bool,
-    /// Wall time of the training (not part of any key).
+    /// Wall time of the training (not part of any key): the training loop's epochs summed over
+    /// every process that ran them (a resumed training counts all its epochs), or the whole
+    /// fit's time for a model fitted without a training loop (LINEAR's least squares).
     pub seconds: f64,
 }
 

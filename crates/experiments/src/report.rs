@@ -808,9 +808,10 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
         let _ = writeln!(
             md,
             "\nEpochs are counted from 1 (the best epoch is the one whose weights were kept). The \
-             train time is that of the process that finished the training: one resumed from a \
-             checkpoint (after an interruption, or on another machine) counts only the epochs \
-             after its last resumption."
+             train time is the wall time of all the training's epochs, summed over every process \
+             that ran them (a training resumed from a checkpoint, after an interruption or on \
+             another machine, counts its earlier epochs too; checkpoints of format 1, written \
+             before 18 December 2026, did not record it, so their epochs count 0 s)."
         );
     }
     let _ = writeln!(

@@ -508,7 +508,10 @@ fn run_cell(
             bar.finish_and_clear();
             ui.multi.remove(&bar);
             let (model, mut fit) = fitted?;
-            fit.seconds = t0.elapsed().as_secs_f64();
+            if fit.epochs_done == 0 {
+                // No training loop (the reference, LINEAR's least squares): this fit's time.
+                fit.seconds = t0.elapsed().as_secs_f64();
+            }
             model.save(&model_dir)?;
             store::write_record(
                 &trained_path,

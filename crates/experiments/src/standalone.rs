@@ -132,7 +132,10 @@ pub fn train(
     let fitted = registry::fit(&req);
     bar.finish_and_clear();
     let (model, mut fit) = fitted?;
-    fit.seconds = t0.elapsed().as_secs_f64();
+    if fit.epochs_done == 0 {
+        // No training loop (the reference, LINEAR's least squares): this fit's time.
+        fit.seconds = t0.elapsed().as_secs_f64();
+    }
     model.save(&model_dir)?;
     let rec = ModelRecord {
         spec: opts.spec.clone(),

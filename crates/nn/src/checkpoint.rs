@@ -6,7 +6,7 @@
 //! | bytes | content |
 //! |---|---|
 //! | 8 | magic `SMGCKPT\0` |
-//! | 4 | format version ([`FORMAT_VERSION`]) |
+//! | 4 | format version ([`FORMAT_VERSION`]; version 1, without [`TrainState::seconds`], still reads) |
 //! | 8 | architecture hash (model configuration + parameter layout) |
 //! | 8 | payload length in bytes |
 //! | 8 | FNV-1a 64 checksum of the payload |
@@ -24,8 +24,11 @@ use crate::store::{Kind, ParamStore};
 
 /// Magic string at the start of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"SMGCKPT\0";
-/// Current checkpoint format version.
-pub const FORMAT_VERSION: u32 = 1;
+/// Current checkpoint format version. Version 2 added [`TrainState::seconds`]; version-1 files
+/// still load (their completed epochs count 0 s).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest format version [`Checkpoint::from_bytes`] still reads.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 const HEADER_LEN: usize = 8 + 4 + 8 + 8 + 8;
 
 /// FNV-1a, 64 bit: a small, stable, dependency-free hash for headers and checksums.
@@ -187,6 +190,53 @@ pub struct TrainState {
     pub stopped: bool,
     /// The tensors of the best model so far.
     pub best: Vec<NamedTensor>,
+    /// Wall-clock seconds of the completed epochs (training and validation), summed over every
+    /// process that ran them: a resumed training keeps counting. 0 for the epochs of a
+    /// version-1 checkpoint, which did not record it.
+    pub seconds: f64,
+}
+
+/// [`TrainState`] as format version 1 encoded it (no `seconds`).
+#[derive(Deserialize)]
+struct TrainStateV1 {
+    epochs_done: usize,
+    train_losses: Vec<f64>,
+    valid_losses: Vec<f64>,
+    best_valid: f64,
+    best_epoch: Option<usize>,
+    bad_epochs: usize,
+    stopped: bool,
+    best: Vec<NamedTensor>,
+}
+
+/// [`Checkpoint`] as format version 1 encoded it.
+#[derive(Deserialize)]
+struct CheckpointV1 {
+    epoch: usize,
+    tensors: Vec<NamedTensor>,
+    optimizer: Option<Optimizer>,
+    train: Option<TrainStateV1>,
+}
+
+impl From<CheckpointV1> for Checkpoint {
+    fn from(c: CheckpointV1) -> Self {
+        Checkpoint {
+            epoch: c.epoch,
+            tensors: c.tensors,
+            optimizer: c.optimizer,
+            train: c.train.map(|t| TrainState {
+                epochs_done: t.epochs_done,
+                train_losses: t.train_losses,
+                valid_losses: t.valid_losses,
+                best_valid: t.best_valid,
+                best_epoch: t.best_epoch,
+                bad_epochs: t.bad_epochs,
+                stopped: t.stopped,
+                best: t.best,
+                seconds: 0.0,
+            }),
+        }
+    }
 }
 
 /// Everything a checkpoint holds.
@@ -286,7 +336,7 @@ impl Checkpoint {
         let mut vb = [0u8; 4];
         vb.copy_from_slice(&bytes[8..12]);
         let version = u32::from_le_bytes(vb);
-        if version != FORMAT_VERSION {
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(NnError::Version {
                 path: p(),
                 expected: FORMAT_VERSION,
@@ -328,13 +378,19 @@ impl Checkpoint {
                 found: actual,
             });
         }
-        let (ckpt, used): (Checkpoint, usize) =
-            bincode::serde::decode_from_slice(payload, bincode::config::standard()).map_err(
-                |e| NnError::Codec {
-                    path: p(),
-                    message: e.to_string(),
-                },
-            )?;
+        let codec = |e: bincode::error::DecodeError| NnError::Codec {
+            path: p(),
+            message: e.to_string(),
+        };
+        let (ckpt, used): (Checkpoint, usize) = if version == 1 {
+            let (v1, used): (CheckpointV1, usize) =
+                bincode::serde::decode_from_slice(payload, bincode::config::standard())
+                    .map_err(codec)?;
+            (v1.into(), used)
+        } else {
+            bincode::serde::decode_from_slice(payload, bincode::config::standard())
+                .map_err(codec)?
+        };
         if used != payload.len() {
             return Err(NnError::Codec {
                 path: p(),

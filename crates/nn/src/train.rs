@@ -163,6 +163,23 @@ pub struct TrainReport {
     pub finished: bool,
     /// Epochs that were already done in the checkpoint this call resumed from.
     pub resumed_from: Option<usize>,
+    /// Wall-clock seconds of all completed epochs, summed over every run that trained them
+    /// (a resumed training counts its earlier runs' epochs too; see [`TrainState::seconds`]).
+    /// Not deterministic, unlike everything else here.
+    ///
+    /// [`TrainState::seconds`]: crate::checkpoint::TrainState::seconds
+    #[serde(default)]
+    pub seconds: f64,
+}
+
+impl TrainReport {
+    /// The report without its wall time, for comparing two trainings' results.
+    pub fn without_time(&self) -> Self {
+        Self {
+            seconds: 0.0,
+            ..self.clone()
+        }
+    }
 }
 
 /// A 64-bit mix of the seed with a purpose and indices (SplitMix64 finaliser), so every
@@ -424,6 +441,7 @@ fn run<M: Task, S: Stepper<M>>(
         bad_epochs: 0,
         stopped: false,
         best: checkpoint::snapshot(store),
+        seconds: 0.0,
     };
     let mut resumed_from = None;
     if let Some(path) = &cfg.checkpoint
@@ -468,6 +486,7 @@ fn run<M: Task, S: Stepper<M>>(
         if let Some(s) = cfg.step_lr {
             opt.set_lr(s.lr_at(base_lr, epoch));
         }
+        let clock = std::time::Instant::now();
         crate::optim::copy_store(&mut epoch_start, store);
         let order = epoch_order(n, cfg.seed, epoch);
         let mut total = 0.0f64;
@@ -507,6 +526,7 @@ fn run<M: Task, S: Stepper<M>>(
             }
         }
         state.epochs_done += 1;
+        state.seconds += clock.elapsed().as_secs_f64();
         run_epochs += 1;
         task.on_epoch_end(&EpochEnd {
             epoch,
@@ -547,5 +567,6 @@ fn run<M: Task, S: Stepper<M>>(
         stopped_early: state.stopped,
         finished,
         resumed_from,
+        seconds: state.seconds,
     })
 }

@@ -460,3 +460,75 @@ fn epoch_order_is_a_seeded_permutation() {
     assert_ne!(a, epoch_order(50, 1, 1));
     assert_ne!(a, epoch_order(50, 2, 0));
 }
+
+/// A checkpoint written by the format-1 code itself (`d170518`: the regression task of
+/// `resume_equals_uninterrupted`, 3 of 7 epochs) still loads, counts its epochs as 0 s, and
+/// resumes to the same result as an uninterrupted training.
+#[test]
+fn a_format_1_checkpoint_loads_and_resumes() {
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/format1-regression-3-of-7.smgckpt");
+    let bytes = std::fs::read(&fixture).unwrap();
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 1);
+    let mut s1 = ParamStore::new();
+    let task = Regression::new(&mut s1, 5);
+    let full = train(&task, &mut s1, &config(7, None), 0).unwrap();
+
+    let dir = tmpdir("format1");
+    let path = dir.path().join("ck.smgckpt");
+    std::fs::write(&path, &bytes).unwrap();
+    let mut s2 = ParamStore::new();
+    let task2 = Regression::new(&mut s2, 99);
+    let arch = architecture_hash("regression-test", &s2);
+    let ck = smg_nn::Checkpoint::load(&path, arch).unwrap();
+    let state = ck.train.unwrap();
+    assert_eq!((ck.epoch, state.epochs_done, state.seconds), (3, 3, 0.0));
+    assert_eq!(state.train_losses, full.train_losses[..3]);
+    let rest = train(&task2, &mut s2, &config(7, Some(path.clone())), arch).unwrap();
+    assert_eq!(rest.resumed_from, Some(3));
+    assert_eq!(rest.train_losses, full.train_losses);
+    assert_eq!(rest.valid_losses, full.valid_losses);
+    assert_eq!(tensors(&s2), tensors(&s1));
+    // Saved again, it is a format-2 file.
+    let again = std::fs::read(&path).unwrap();
+    assert_eq!(
+        u32::from_le_bytes(again[8..12].try_into().unwrap()),
+        smg_nn::checkpoint::FORMAT_VERSION
+    );
+}
+
+/// The wall time of a training is summed over the runs that trained it.
+#[test]
+fn training_time_accumulates_across_resumptions() {
+    let dir = tmpdir("seconds");
+    let path = dir.path().join("ck.smgckpt");
+    let mut s = ParamStore::new();
+    let task = Regression::new(&mut s, 5);
+    let arch = architecture_hash("regression-test", &s);
+    let mut cfg = config(6, Some(path.clone()));
+    cfg.max_epochs_this_run = Some(3);
+    let first = train(&task, &mut s, &cfg, arch).unwrap();
+    assert!(first.seconds > 0.0);
+    let ck = smg_nn::Checkpoint::load(&path, arch).unwrap();
+    assert_eq!(ck.train.as_ref().unwrap().seconds, first.seconds);
+    cfg.max_epochs_this_run = None;
+    let rest = train(&task, &mut s, &cfg, arch).unwrap();
+    assert!(rest.finished);
+    assert!(
+        rest.seconds > first.seconds,
+        "{} ≤ {}",
+        rest.seconds,
+        first.seconds
+    );
+    // Resuming a finished training adds nothing.
+    let again = train(&task, &mut s, &cfg, arch).unwrap();
+    assert_eq!(again.seconds, rest.seconds);
+    assert_eq!(again.resumed_from, Some(6));
+    assert_eq!(
+        again.without_time(),
+        smg_nn::TrainReport {
+            resumed_from: Some(6),
+            ..rest.without_time()
+        }
+    );
+}
