@@ -83,23 +83,17 @@ fn with_extra<T: Serialize + DeserializeOwned>(
     })?;
     let extra = serde_json::Value::Object(settings.extra.clone());
     merge(&mut v, &extra);
-    let config: T = serde_json::from_value(v).map_err(|e| {
-        ExpError::config(
-            format!("models.{}.extra", kind.name()),
-            format!("fields of the {} configuration", kind.display()),
-            e,
-        )
-    })?;
     // serde drops fields it does not know: a misspelt one would silently train the default.
-    let known = serde_json::to_value(&config).map_err(|e| {
-        ExpError::config(
-            format!("models.{}", kind.name()),
-            "a serialisable config",
-            e,
-        )
-    })?;
+    // serde_ignored reports every field the config type did not take (null-valued ones too).
     let mut unknown = Vec::new();
-    unknown_keys(&extra, &known, "", &mut unknown);
+    let config: T =
+        serde_ignored::deserialize(v, |path| unknown.push(dotted(&path))).map_err(|e| {
+            ExpError::config(
+                format!("models.{}.extra", kind.name()),
+                format!("fields of the {} configuration", kind.display()),
+                e,
+            )
+        })?;
     if !unknown.is_empty() {
         return Err(ExpError::config(
             format!("models.{}.extra", kind.name()),
@@ -110,29 +104,26 @@ fn with_extra<T: Serialize + DeserializeOwned>(
     Ok(config)
 }
 
-/// The dotted paths of `extra`'s keys that `known` (a configuration serialised back) lacks.
-/// A key set to `null` counts as known: optional fields left out when `None` serialise
-/// without it.
-fn unknown_keys(
-    extra: &serde_json::Value,
-    known: &serde_json::Value,
-    path: &str,
-    out: &mut Vec<String>,
-) {
-    let (serde_json::Value::Object(e), serde_json::Value::Object(k)) = (extra, known) else {
-        return;
-    };
-    for (key, value) in e {
-        let here = if path.is_empty() {
-            key.clone()
+/// A field's path as written in the configuration (`input.state_frames`, `ridges.2`):
+/// serde_ignored's own display marks options and newtypes with `?`, which no config file
+/// spells.
+fn dotted(path: &serde_ignored::Path<'_>) -> String {
+    use serde_ignored::Path;
+    let join = |parent: &Path<'_>, key: &str| {
+        let p = dotted(parent);
+        if p.is_empty() {
+            key.to_string()
         } else {
-            format!("{path}.{key}")
-        };
-        match k.get(key) {
-            Some(sub) => unknown_keys(value, sub, &here, out),
-            None if value.is_null() => {}
-            None => out.push(here),
+            format!("{p}.{key}")
         }
+    };
+    match path {
+        Path::Root => String::new(),
+        Path::Seq { parent, index } => join(parent, &index.to_string()),
+        Path::Map { parent, key } => join(parent, key),
+        Path::Some { parent }
+        | Path::NewtypeStruct { parent }
+        | Path::NewtypeVariant { parent } => dotted(parent),
     }
 }
 
@@ -544,5 +535,18 @@ mod tests {
         let nri = smg_gnn::NriConfig::default();
         s.extra = serde_json::from_str(r#"{"encoder_dropout": null}"#).unwrap();
         assert!(with_extra(ModelKind::NriRnn, &nri, &s).is_ok());
+        // A misspelt key is refused even when set to null, and inside an optional field the
+        // path is spelt as written.
+        s.extra = serde_json::from_str(r#"{"encoder_dropuot": null}"#).unwrap();
+        let e = with_extra(ModelKind::NriRnn, &nri, &s)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field(s) encoder_dropuot"), "{e}");
+        let lin = smg_baselines::LinearConfig::default();
+        s.extra = serde_json::from_str(r#"{"refine": {"epochs": 2, "batch_sise": 4}}"#).unwrap();
+        let e = with_extra(ModelKind::Linear, &lin, &s)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field(s) refine.batch_sise"), "{e}");
     }
 }
