@@ -11,8 +11,10 @@ use smg_experiments::standalone;
 /// Every window of every sample is rolled out HORIZON steps on the model's own predictions
 /// with the known actions, through the same metric code as `cargo xtask experiments`: MSE_k
 /// (mean over the first k steps, in the model's normalised units, and in original units² —
-/// mm² for the soft hand — when the state is a single quantity with a unit), MSE_dist (thesis Eq. 6.2) and, for NRI models on data with edges, edge
-/// accuracy and F1 with fixed labels and under the best label permutation.
+/// mm² for the soft hand — when the state is a single quantity with a unit), MSE_dist (thesis
+/// Eq. 6.2, over the data's first quantity, the position: the springs' velocity is left out)
+/// and, for NRI models on data with edges, edge accuracy and F1 with fixed labels and under the
+/// best label permutation.
 #[derive(Debug, Args)]
 pub struct EvaluateArgs {
     /// Model directory (written by `smg train`).
