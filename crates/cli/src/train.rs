@@ -341,12 +341,14 @@ impl OutBefore {
     }
 }
 
-/// Whether a training error comes from the family's configuration (what `--config` overrides).
+/// Whether a training error comes from the family's configuration merged with `--config`
+/// (`models.<family>.extra`), not from another setting.
 fn is_config_error(e: &anyhow::Error) -> bool {
     e.chain().any(|c| {
         matches!(
             c.downcast_ref::<smg_experiments::ExpError>(),
-            Some(smg_experiments::ExpError::Config { .. })
+            Some(smg_experiments::ExpError::Config { field, .. })
+                if field.starts_with("models.") && field.ends_with(".extra")
         )
     })
 }
