@@ -594,10 +594,6 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
         } => {
             let (p, _) = load_profile(&root, &sel.profile)?;
             let code = code_versions(&root);
-            if !new_code {
-                let to = resolve(&cwd, &archive).join(&p.name);
-                check_archive_code(&to.join(archive::MANIFEST), &code)?;
-            }
             let dirty: Vec<&str> = code
                 .iter()
                 .filter(|(_, v)| v.contains("+dirty"))
@@ -609,6 +605,13 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                      commit them first, or the archived cells' keys match no commit",
                     dirty.join(", ")
                 );
+            }
+            if !new_code {
+                let to = resolve(&cwd, &archive).join(&p.name);
+                let known = |rev: &str| {
+                    git(&root, &["cat-file", "-e", &format!("{rev}^{{commit}}")]).is_some()
+                };
+                check_archive_code(&to.join(archive::MANIFEST), &code, known)?;
             }
             let (res, cells, run) = plan(&p, &root, &cwd, &sel, code)?;
             let to = resolve(&cwd, &archive).join(&res.profile.name);
@@ -726,7 +729,14 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
 /// Refuses to save into an archive whose manifest (`path`) records keyed code other than
 /// `code`: the archive belongs to a run pinned at another revision (see `runs/README.md`), whose
 /// cells this checkout would key differently. No manifest (a new archive) passes.
-fn check_archive_code(path: &Path, code: &BTreeMap<String, String>) -> anyhow::Result<()> {
+///
+/// `known(rev)` says whether `rev` is a commit of this repository: only then does the message
+/// spell out how to build that revision's xtask.
+fn check_archive_code(
+    path: &Path,
+    code: &BTreeMap<String, String>,
+    known: impl Fn(&str) -> bool,
+) -> anyhow::Result<()> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
@@ -751,8 +761,7 @@ fn check_archive_code(path: &Path, code: &BTreeMap<String, String>) -> anyhow::R
     if differ.is_empty() {
         return Ok(());
     }
-    let rev = m["revision"].as_str().unwrap_or("(no revision recorded)");
-    let short: String = rev.chars().take(12).collect();
+    let rev = m["revision"].as_str().filter(|r| !r.is_empty());
     let what = if differ == ["build"] {
         "only the build key differs (compiler, Cargo.lock or code-generation flags), but that \
          changes every cell's key too"
@@ -760,14 +769,30 @@ fn check_archive_code(path: &Path, code: &BTreeMap<String, String>) -> anyhow::R
     } else {
         format!("other versions of: {}", differ.join(", "))
     };
+    let how = match rev {
+        Some(r) if known(r) => {
+            let short: String = r.chars().take(12).collect();
+            format!(
+                "Save it with that revision's xtask: `git worktree add ../pinned {short} && cd \
+                 ../pinned && CARGO_TARGET_DIR=../pinned-target cargo build --release -p xtask`, \
+                 then `../pinned-target/release/xtask archive save --archive <this archive root> \
+                 …` (runs/README.md)"
+            )
+        }
+        Some(_) => "That revision is not a commit of this repository: save it with the xtask of a \
+                    revision whose `cargo xtask code-versions` equal the manifest's (runs/README.md \
+                    names the run's pinned revision and the commands)"
+            .to_string(),
+        None => "Save it with the xtask of a revision whose `cargo xtask code-versions` equal the \
+                 manifest's (runs/README.md)"
+            .to_string(),
+    };
     bail!(
-        "{}: the archive was saved at revision {rev} with keyed code other than this checkout's \
+        "{}: the archive was saved at revision {} with keyed code other than this checkout's \
          ({what}; `cargo xtask code-versions`), so this checkout would archive its cells under \
-         other keys. Save it with that revision's xtask: `git worktree add ../pinned {short} && \
-         cd ../pinned && CARGO_TARGET_DIR=../pinned-target cargo build --release -p xtask`, then \
-         `../pinned-target/release/xtask archive save …` (see runs/README.md); or pass \
-         --new-code to take the archive over for this code",
-        path.display()
+         other keys. {how}; or pass --new-code to take the archive over for this code",
+        path.display(),
+        rev.unwrap_or("(none recorded)")
     )
 }
 
@@ -988,7 +1013,8 @@ mod tests {
             .map(|(k, v)| (k.to_string(), v.to_string()))
             .collect();
         // No manifest yet: a new archive.
-        check_archive_code(&path, &code).unwrap();
+        let known = |r: &str| r.starts_with("0123");
+        check_archive_code(&path, &code, known).unwrap();
         let write = |gnn: &str, build: &str| {
             let m = serde_json::json!({
                 "revision": "0123456789abcdef0123",
@@ -997,18 +1023,25 @@ mod tests {
             std::fs::write(&path, m.to_string()).unwrap();
         };
         write("aaaa", "cccc");
-        check_archive_code(&path, &code).unwrap();
+        check_archive_code(&path, &code, known).unwrap();
         write("ffff", "cccc");
-        let e = format!("{:#}", check_archive_code(&path, &code).unwrap_err());
+        let e = format!("{:#}", check_archive_code(&path, &code, known).unwrap_err());
         assert!(e.contains("other versions of: gnn"), "{e}");
         assert!(e.contains("0123456789abcdef0123"), "{e}");
         assert!(e.contains("git worktree add ../pinned 0123456789ab"), "{e}");
         assert!(e.contains("--new-code"), "{e}");
+        // A revision this repository does not have: no command that would fail.
+        let e = format!(
+            "{:#}",
+            check_archive_code(&path, &code, |_| false).unwrap_err()
+        );
+        assert!(e.contains("not a commit of this repository"), "{e}");
+        assert!(!e.contains("git worktree add"), "{e}");
         write("aaaa", "dddd");
-        let e = format!("{:#}", check_archive_code(&path, &code).unwrap_err());
+        let e = format!("{:#}", check_archive_code(&path, &code, known).unwrap_err());
         assert!(e.contains("only the build key differs"), "{e}");
         std::fs::write(&path, "{ not json").unwrap();
-        let e = format!("{:#}", check_archive_code(&path, &code).unwrap_err());
+        let e = format!("{:#}", check_archive_code(&path, &code, known).unwrap_err());
         assert!(
             e.contains("not a manifest written by `archive save`"),
             "{e}"

@@ -241,7 +241,8 @@ pub struct FitSummary {
     pub stopped_early: bool,
     /// Wall time of the training (not part of any key): the training loop's epochs summed over
     /// every process that ran them (a resumed training counts all its epochs), or the whole
-    /// fit's time for a model fitted without a training loop (LINEAR's least squares).
+    /// fit's time for a model fitted without a training loop (LINEAR's least squares; a LINEAR
+    /// refined by gradient steps, `extra.refine`, counts its refinement epochs only).
     pub seconds: f64,
 }
 

@@ -810,8 +810,8 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
             "\nEpochs are counted from 1 (the best epoch is the one whose weights were kept). The \
              train time is the wall time of all the training's epochs, summed over every process \
              that ran them (a training resumed from a checkpoint, after an interruption or on \
-             another machine, counts its earlier epochs too; checkpoints of format 1, written \
-             before 18 December 2026, did not record it, so their epochs count 0 s)."
+             another machine, counts its earlier epochs too; checkpoints of format 1, written by \
+             revisions before checkpoint format 2, did not record it, so their epochs count 0 s)."
         );
     }
     let _ = writeln!(

@@ -27,11 +27,11 @@ pub enum NnError {
         found: String,
     },
     /// The checkpoint was written by another format version.
-    #[error("{path}: checkpoint format version {found}, this build reads version {expected}")]
+    #[error("{path}: checkpoint format version {found}, this build reads versions 1 to {expected}")]
     Version {
         /// The file.
         path: PathBuf,
-        /// Version this build reads.
+        /// The newest version this build reads (it reads every version from 1 up to it).
         expected: u32,
         /// Version in the file.
         found: u32,
