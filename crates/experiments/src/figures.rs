@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::error::{ExpError, Result};
 use crate::eval::GraphExample;
@@ -213,7 +214,8 @@ fn x_tick(v: f64, whole: bool) -> String {
 
 /// A grouped bar chart: one group per entry of `groups`, one bar per series (missing values
 /// leave a gap). The value axis is linear, or log10 when the bars span more than
-/// [`LOG_AXIS_SPAN`] (see [`BarAxis::for_values`]; the axis title then says so).
+/// [`LOG_AXIS_SPAN`] (see [`BarAxis::for_values`]; the axis title then says so). On a log
+/// axis a value ≤ 0 has no bar; it is written as text at the axis' floor instead.
 pub fn bar_chart(
     path: &Path,
     title: &str,
@@ -264,10 +266,13 @@ pub fn bar_chart(
             .map_err(|e| err(e.to_string()))?;
         for (si, (label, values)) in series.iter().enumerate() {
             let c = PALETTE[si % PALETTE.len()];
+            let slot = |g: usize| {
+                let x0 = g as f64 + 0.1 + 0.8 * si as f64 / ns;
+                (x0, x0 + 0.8 / ns * 0.9)
+            };
             let bars = values.iter().enumerate().filter_map(|(g, v)| {
                 let (base, end) = axis.bar((*v)?)?;
-                let x0 = g as f64 + 0.1 + 0.8 * si as f64 / ns;
-                let x1 = x0 + 0.8 / ns * 0.9;
+                let (x0, x1) = slot(g);
                 Some(Rectangle::new([(x0, base), (x1, end)], c.filled()))
             });
             chart
@@ -275,6 +280,29 @@ pub fn bar_chart(
                 .map_err(|e| err(e.to_string()))?
                 .label(label.clone())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], c.filled()));
+            // A value a log axis cannot draw (≤ 0) is written at the floor, so that it does not
+            // look like a missing value (which leaves a gap).
+            let floor = axis.range().start;
+            let unplottable = values.iter().enumerate().filter_map(|(g, v)| {
+                let v = (*v).filter(|v| v.is_finite() && axis.bar(*v).is_none())?;
+                let (x0, x1) = slot(g);
+                let text = if v == 0.0 {
+                    "0".to_string()
+                } else {
+                    format!("{v:.1e}")
+                };
+                Some(Text::new(
+                    text,
+                    (0.5 * (x0 + x1), floor),
+                    ("sans-serif", 13)
+                        .into_font()
+                        .color(&c)
+                        .pos(Pos::new(HPos::Center, VPos::Bottom)),
+                ))
+            });
+            chart
+                .draw_series(unplottable)
+                .map_err(|e| err(e.to_string()))?;
         }
         chart
             .configure_series_labels()
@@ -432,6 +460,16 @@ mod tests {
         assert_eq!(x_tick(2.5, false), "2.5");
     }
 
+    fn bars_svg_without_zero(dir: &Path, groups: &[String]) -> String {
+        let path = dir.join("bars-no-zero.svg");
+        let series = vec![
+            ("LINEAR".to_string(), vec![Some(3.5e-5), None]),
+            ("MLP".to_string(), vec![Some(4.7e-4), Some(0.138)]),
+        ];
+        bar_chart(&path, "t", "MSE_25", groups, &series).unwrap();
+        std::fs::read_to_string(&path).unwrap()
+    }
+
     #[test]
     fn figures_are_written_as_svg_with_their_axis() {
         let dir = std::env::temp_dir().join(format!("smg-figures-{}", std::process::id()));
@@ -448,6 +486,25 @@ mod tests {
             svg.contains("MSE_25, log scale") && svg.contains("1e-5"),
             "log axis"
         );
+        // On a log axis, an exact 0 is written at the floor; a missing value leaves a gap.
+        let count = |svg: &str, text: &str| {
+            svg.split("<text")
+                .skip(1)
+                .filter(|t| {
+                    let inner = t.split_once('>').map_or("", |x| x.1);
+                    inner.split("</text>").next().map(str::trim) == Some(text)
+                })
+                .count()
+        };
+        let with_zero = vec![
+            ("LINEAR".to_string(), vec![Some(0.0), None]),
+            ("MLP".to_string(), vec![Some(4.7e-4), Some(0.138)]),
+        ];
+        bar_chart(&path, "t", "MSE_25", &groups, &with_zero).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.contains("log scale"));
+        assert_eq!(count(&svg, "0"), 1, "one zero label: {svg}");
+        assert_eq!(count(&bars_svg_without_zero(&dir, &groups), "0"), 0);
         let narrow = vec![("MLP".to_string(), vec![Some(1e-3), Some(2e-3)])];
         bar_chart(&path, "t", "MSE_25", &groups, &narrow).unwrap();
         let svg = std::fs::read_to_string(&path).unwrap();

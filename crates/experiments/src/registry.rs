@@ -274,7 +274,20 @@ pub fn available(kind: ModelKind) -> std::result::Result<(), String> {
 }
 
 /// Trains `req.spec`.
+///
+/// The summary's [`FitSummary::seconds`] is the training loop's wall time summed over its
+/// resumptions; a fit without a training loop (the reference, LINEAR's least squares:
+/// `epochs_done == 0`) reports the wall time of this call instead.
 pub fn fit(req: &FitRequest<'_>) -> Result<(Box<dyn TrainedModel>, FitSummary)> {
+    let t0 = std::time::Instant::now();
+    let (model, mut fit) = fit_model(req)?;
+    if fit.epochs_done == 0 {
+        fit.seconds = t0.elapsed().as_secs_f64();
+    }
+    Ok((model, fit))
+}
+
+fn fit_model(req: &FitRequest<'_>) -> Result<(Box<dyn TrainedModel>, FitSummary)> {
     match req.spec.kind {
         ModelKind::HoldLast => Ok((
             Box::new(HoldLast),

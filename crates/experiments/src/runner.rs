@@ -21,7 +21,6 @@ use std::io::IsTerminal;
 use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
-use std::time::Instant;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -493,7 +492,6 @@ fn run_cell(
                 "train {bar:30.yellow} {pos}/{len} {msg} [{elapsed_precise}<{eta_precise}]",
             );
             bar.set_message(format!("{} seed {}", cell.spec.label(), cell.seed_index));
-            let t0 = Instant::now();
             let req = FitRequest {
                 spec: &cell.spec,
                 settings: keys.settings,
@@ -507,11 +505,7 @@ fn run_cell(
             let fitted = registry::fit(&req);
             bar.finish_and_clear();
             ui.multi.remove(&bar);
-            let (model, mut fit) = fitted?;
-            if fit.epochs_done == 0 {
-                // No training loop (the reference, LINEAR's least squares): this fit's time.
-                fit.seconds = t0.elapsed().as_secs_f64();
-            }
+            let (model, fit) = fitted?;
             model.save(&model_dir)?;
             store::write_record(
                 &trained_path,

@@ -118,7 +118,6 @@ pub fn train(
     ) {
         bar.set_style(s);
     }
-    let t0 = std::time::Instant::now();
     let req = FitRequest {
         spec: &opts.spec,
         settings: Some(&opts.settings),
@@ -131,11 +130,7 @@ pub fn train(
     };
     let fitted = registry::fit(&req);
     bar.finish_and_clear();
-    let (model, mut fit) = fitted?;
-    if fit.epochs_done == 0 {
-        // No training loop (the reference, LINEAR's least squares): this fit's time.
-        fit.seconds = t0.elapsed().as_secs_f64();
-    }
+    let (model, fit) = fitted?;
     model.save(&model_dir)?;
     let rec = ModelRecord {
         spec: opts.spec.clone(),

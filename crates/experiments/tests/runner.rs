@@ -103,6 +103,12 @@ fn second_run_reuses_cells_and_a_changed_configuration_recomputes() {
         "{:?}",
         first.cells
     );
+    // Every fit records its wall time, also one without a training loop (LINEAR's least
+    // squares, 0 epochs).
+    for c in first.cells.iter().filter(|c| c.spec.kind.is_trained()) {
+        let fit = c.fit.as_ref().unwrap();
+        assert!(fit.seconds > 0.0, "{}: {fit:?}", c.spec.label());
+    }
     let again = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
     assert_eq!(
         (again.work.trained, again.work.loaded),
