@@ -61,8 +61,9 @@ enum Cmd {
         /// Do not draw progress bars.
         #[arg(long)]
         no_progress: bool,
-        /// Cells trained at the same time, one thread each (default: one per core, at most 8). The
-        /// results are the same for every value.
+        /// Cells trained at the same time, one thread each (default: one per core, at most 8, and
+        /// no more than the available memory holds at ≈ 2 GiB per cell). The results are the
+        /// same for every value.
         #[arg(long)]
         jobs: Option<NonZeroUsize>,
         /// Train and evaluate nothing: write the report from the cells already finished under
@@ -104,7 +105,8 @@ enum Cmd {
         /// The fixture file.
         #[arg(long, default_value = "fixtures/regression/metrics.json")]
         fixture: PathBuf,
-        /// Cells trained at the same time (default: one per core, at most 8; same results).
+        /// Cells trained at the same time (default: one per core, at most 8, no more than memory
+        /// holds at ≈ 2 GiB per cell; same results).
         #[arg(long)]
         jobs: Option<NonZeroUsize>,
     },

@@ -392,9 +392,13 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         overall.inc(1);
         ui.line(&summary_line(cell, p.1, runnable));
     };
+    let workers = schedule::workers_here(opts.jobs);
+    if let Some(note) = workers.note.as_deref().filter(|_| !opts.report_only) {
+        ui.line(note);
+    }
     schedule::for_each_by_priority(
         &mut cells,
-        schedule::workers(opts.jobs),
+        workers.count,
         |c| schedule::cost_rank(&c.spec),
         run_one,
     );

@@ -33,15 +33,95 @@ use crate::registry::{ModelKind, ModelSpec};
 /// any count.
 pub const DEFAULT_MAX_WORKERS: usize = 8;
 
-/// The number of worker threads for a requested job count: `jobs`, or one per available core
-/// (at most [`DEFAULT_MAX_WORKERS`]) when `None`; 1 if the core count cannot be read.
-pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
+/// Memory assumed for one training cell, MiB: the most a paper-size cell was measured to hold
+/// (≈ 2 GiB; the LSTM baseline peaks at 1.4 GiB, an NRI cell at 0.6–2 GiB). Smaller profiles
+/// need far less, so this errs on the safe side.
+pub const CELL_MEMORY_MIB: u64 = 2048;
+
+/// How many cells run at once, and why when it is not simply what was asked for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WorkerPlan {
+    /// Worker threads (≥ 1).
+    pub count: usize,
+    /// A line for the user when memory limited the default, or when an explicit `--jobs` may
+    /// need more memory than is available.
+    pub note: Option<String>,
+}
+
+/// The worker count for a requested job count on a machine with `cores` cores and
+/// `available_mib` of memory available to new work (`None`: unknown, not limited).
+///
+/// `Some(jobs)` is taken as given, with a note if `jobs` cells of [`CELL_MEMORY_MIB`] may not
+/// fit (a cell killed for memory loses its unfinished epoch and resumes on the next run).
+/// `None` is one worker per core, at most [`DEFAULT_MAX_WORKERS`], and at most as many as
+/// the available memory holds (at least one).
+pub fn plan_workers(
+    jobs: Option<NonZeroUsize>,
+    cores: usize,
+    available_mib: Option<u64>,
+) -> WorkerPlan {
+    let fits = available_mib.map(|m| usize::try_from(m / CELL_MEMORY_MIB).unwrap_or(usize::MAX));
     match jobs {
-        Some(n) => n.get(),
+        Some(n) => {
+            let n = n.get();
+            let note = match (fits, available_mib) {
+                (Some(f), Some(m)) if n > f => Some(format!(
+                    "--jobs {n}: {n} cells may need up to {} MiB (≈ {CELL_MEMORY_MIB} MiB each at \
+                     paper size), {m} MiB is available; a cell killed for lack of memory resumes \
+                     from its last epoch on the next run",
+                    n as u64 * CELL_MEMORY_MIB
+                )),
+                _ => None,
+            };
+            WorkerPlan { count: n, note }
+        }
         None => {
-            std::thread::available_parallelism().map_or(1, |n| n.get().min(DEFAULT_MAX_WORKERS))
+            let by_cores = cores.clamp(1, DEFAULT_MAX_WORKERS);
+            match (fits, available_mib) {
+                (Some(f), Some(m)) if f.max(1) < by_cores => WorkerPlan {
+                    count: f.max(1),
+                    note: Some(format!(
+                        "{} cell(s) at a time, not {by_cores}: {m} MiB of memory is available, \
+                         ≈ {CELL_MEMORY_MIB} MiB per cell at paper size (--jobs sets the count)",
+                        f.max(1)
+                    )),
+                },
+                _ => WorkerPlan {
+                    count: by_cores,
+                    note: None,
+                },
+            }
         }
     }
+}
+
+/// [`plan_workers`] on this machine: its available parallelism (1 if unreadable) and
+/// [`available_memory_mib`].
+pub fn workers_here(jobs: Option<NonZeroUsize>) -> WorkerPlan {
+    let cores = std::thread::available_parallelism().map_or(1, NonZeroUsize::get);
+    plan_workers(jobs, cores, available_memory_mib())
+}
+
+/// The number of worker threads for a requested job count: `jobs`, or one per available core
+/// (at most [`DEFAULT_MAX_WORKERS`], and no more than the available memory holds) when
+/// `None`. See [`plan_workers`].
+pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
+    workers_here(jobs).count
+}
+
+/// Memory available to new work, MiB: `MemAvailable` of `/proc/meminfo` (Linux); `None`
+/// where that cannot be read.
+pub fn available_memory_mib() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    mem_available_mib(&text)
+}
+
+/// `MemAvailable` (kB in the file) of a `/proc/meminfo` text, in MiB.
+fn mem_available_mib(meminfo: &str) -> Option<u64> {
+    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let mut parts = line.split_whitespace().skip(1);
+    let kb: u64 = parts.next()?.parse().ok()?;
+    (parts.next() == Some("kB")).then_some(kb / 1024)
 }
 
 /// Calls `f` exactly once on every element of `items`, on `workers` threads (the calling
@@ -198,7 +278,71 @@ mod tests {
         assert_eq!(workers(NonZeroUsize::new(3)), 3);
         assert_eq!(workers(NonZeroUsize::new(64)), 64);
         let cores = std::thread::available_parallelism().map_or(1, NonZeroUsize::get);
-        assert_eq!(workers(None), cores.min(DEFAULT_MAX_WORKERS));
+        // The memory cap is tested on fixed figures below (the machine's varies between reads).
+        let w = workers(None);
+        assert!((1..=cores.min(DEFAULT_MAX_WORKERS)).contains(&w), "{w}");
+    }
+
+    #[test]
+    fn the_default_worker_count_fits_the_available_memory() {
+        let gib = |g: u64| Some(g * 1024);
+        let plan = |jobs: usize, cores, mem| plan_workers(NonZeroUsize::new(jobs), cores, mem);
+        // Enough memory: one per core, up to the cap, no note.
+        assert_eq!(
+            plan(0, 2, gib(24)),
+            WorkerPlan {
+                count: 2,
+                note: None
+            }
+        );
+        assert_eq!(plan(0, 64, gib(512)).count, DEFAULT_MAX_WORKERS);
+        assert_eq!(
+            plan(0, 4, None),
+            WorkerPlan {
+                count: 4,
+                note: None
+            }
+        );
+        assert_eq!(plan(0, 0, None).count, 1);
+        // 5 GiB holds two paper cells of 2 GiB: two of the four cores, said so.
+        let p = plan(0, 4, gib(5));
+        assert_eq!(p.count, 2);
+        assert!(
+            p.note.as_deref().is_some_and(|n| n.contains("5120 MiB")),
+            "{p:?}"
+        );
+        // Less than one cell's worth still runs one.
+        assert_eq!(plan(0, 4, Some(512)).count, 1);
+        // An explicit count is kept, with a note only if it may not fit.
+        assert_eq!(
+            plan(3, 2, gib(24)),
+            WorkerPlan {
+                count: 3,
+                note: None
+            }
+        );
+        let p = plan(4, 2, gib(6));
+        assert_eq!(p.count, 4);
+        assert!(
+            p.note
+                .as_deref()
+                .is_some_and(|n| n.starts_with("--jobs 4: ")),
+            "{p:?}"
+        );
+        assert_eq!(plan(4, 2, None).note, None);
+    }
+
+    #[test]
+    fn mem_available_is_read_in_mib() {
+        let text = "MemTotal:       24576000 kB\nMemFree:  100 kB\nMemAvailable:   20971520 kB\n";
+        assert_eq!(mem_available_mib(text), Some(20480));
+        assert_eq!(mem_available_mib("MemTotal: 1 kB\n"), None);
+        assert_eq!(mem_available_mib("MemAvailable: lots\n"), None);
+        assert_eq!(
+            mem_available_mib("MemAvailable: 2048 MB\n"),
+            None,
+            "unknown unit"
+        );
     }
 
     #[test]
