@@ -417,7 +417,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     }
     for (flag, path, ds) in [("--train", &a.train, &train), ("--valid", &a.valid, &valid)] {
         let frames = ds.dims().frames;
-        if a.context + a.prediction_steps > frames {
+        if a.context.saturating_add(a.prediction_steps) > frames {
             bail!(
                 "{flag} {}: samples of {frames} frames are shorter than --context {} + \
                  --prediction-steps {}; choose a smaller --context (at most {})",

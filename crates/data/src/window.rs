@@ -30,9 +30,10 @@ impl FrameRange {
     pub fn new(start: usize, len: usize) -> Self {
         Self { start, len }
     }
-    /// One past the last frame.
+    /// One past the last frame (`usize::MAX` if that overflows, which no data set has, so an
+    /// overflowing range never fits).
     pub fn end(&self) -> usize {
-        self.start + self.len
+        self.start.saturating_add(self.len)
     }
     /// As a `Range`.
     pub fn range(&self) -> std::ops::Range<usize> {
@@ -71,9 +72,9 @@ impl WindowSpec {
         }
     }
 
-    /// Frames one window spans, `C + H`.
+    /// Frames one window spans, `C + H` (saturating: an overflowing span fits no data set).
     pub fn span(&self) -> usize {
-        self.context + self.horizon
+        self.context.saturating_add(self.horizon)
     }
 
     /// Checks the spec against a data set with `frames` frames.
@@ -86,12 +87,12 @@ impl WindowSpec {
                 ),
             });
         }
-        if self.first_start + self.span() > frames {
+        if self.first_start.saturating_add(self.span()) > frames {
             return Err(DataError::InvalidWindow {
                 reason: format!(
                     "a window starting at frame {} needs {} frames (context {} + horizon {}), the samples have {frames}",
                     self.first_start,
-                    self.first_start + self.span(),
+                    self.first_start.saturating_add(self.span()),
                     self.context,
                     self.horizon
                 ),
@@ -122,7 +123,10 @@ impl WindowSpec {
             if self.stride == 0 {
                 break;
             }
-            s += self.stride;
+            match s.checked_add(self.stride) {
+                Some(next) => s = next,
+                None => break,
+            }
         }
         Ok(out)
     }
@@ -143,7 +147,10 @@ impl WindowSpec {
     /// frames (allowed when training an autoencoder, a leak when evaluating forecasts).
     pub fn encoder_sees_targets(&self, start: usize) -> bool {
         self.encoder.is_some_and(|e| {
-            let (p0, p1) = (start + self.context, start + self.span());
+            let (p0, p1) = (
+                start.saturating_add(self.context),
+                start.saturating_add(self.span()),
+            );
             e.start < p1 && p0 < e.end()
         })
     }
@@ -165,11 +172,14 @@ impl ForecastWindow {
     }
     /// Predicted frames `s+C … s+C+H−1`.
     pub fn predicted_frames(&self, spec: &WindowSpec) -> FrameRange {
-        FrameRange::new(self.start + spec.context, spec.horizon)
+        FrameRange::new(self.start.saturating_add(spec.context), spec.horizon)
     }
     /// Frames whose actions are the step actions, `s+C−1 … s+C+H−2`.
     pub fn step_action_frames(&self, spec: &WindowSpec) -> FrameRange {
-        FrameRange::new(self.start + spec.context - 1, spec.horizon)
+        FrameRange::new(
+            self.start.saturating_add(spec.context).saturating_sub(1),
+            spec.horizon,
+        )
     }
 }
 
@@ -485,6 +495,49 @@ mod tests {
             ..WindowSpec::new(1, 1)
         };
         assert_eq!(capped.starts(10).unwrap(), vec![0, 1]);
+    }
+
+    /// Sizes near `usize::MAX` (from a config file or the command line) are errors or stop
+    /// cleanly; they used to wrap around (a huge encoder start passed the check and then
+    /// sliced out of range, a huge stride walked the windows backwards).
+    #[test]
+    fn huge_sizes_neither_wrap_nor_panic() {
+        let ds = integrator(2, 60);
+        let big = usize::MAX;
+        let enc = WindowSpec {
+            encoder: Some(FrameRange::new(big, 50)),
+            ..WindowSpec::new(2, 2)
+        };
+        assert!(matches!(
+            enc.validate(60),
+            Err(DataError::InvalidWindow { .. })
+        ));
+        assert!(matches!(
+            ds.frame_block(&[0], FrameRange::new(big, 50)),
+            Err(DataError::InvalidWindow { .. })
+        ));
+        let stride = WindowSpec {
+            first_start: 45,
+            stride: big,
+            ..WindowSpec::new(5, 10)
+        };
+        assert_eq!(stride.starts(60).unwrap(), vec![45]);
+        for spec in [
+            WindowSpec::new(big, 1),
+            WindowSpec::new(1, big),
+            WindowSpec {
+                first_start: big,
+                ..WindowSpec::new(1, 1)
+            },
+        ] {
+            assert!(spec.validate(60).is_err(), "{spec:?}");
+        }
+        let w = ForecastWindow {
+            sample: 0,
+            start: big,
+        };
+        assert!(ds.forecast_batch(&WindowSpec::new(2, 2), &[w]).is_err());
+        assert!(!enc.encoder_sees_targets(big));
     }
 
     #[test]

@@ -202,6 +202,30 @@ pub fn fit_with(
     fit_impl(train, valid, cfg, Some(on_epoch))
 }
 
+/// Every sample a window comes from must have at least two present nodes: BatchNorm's batch
+/// statistics and the per-node loss normalisation need present nodes and edges, and a sample
+/// without an edge has nothing for an NRI to learn from (an all-zero sample of an imported
+/// `.npy` file is all absent, for instance).
+fn check_graphs(name: &str, ds: &Dataset, windows: &[ForecastWindow]) -> Result<(), GnnError> {
+    let mut last = None;
+    for w in windows {
+        if last == Some(w.sample) {
+            continue;
+        }
+        last = Some(w.sample);
+        let present = ds.present_nodes(w.sample);
+        if present < 2 {
+            return Err(GnnError::Data(format!(
+                "sample {} of the {name} set has {present} present node(s) of {}; NRI training \
+                 needs at least 2 per sample (drop the sample or mark its nodes present)",
+                w.sample,
+                ds.dims().nodes
+            )));
+        }
+    }
+    Ok(())
+}
+
 fn fit_impl(
     train: &Dataset,
     valid: &Dataset,
@@ -233,6 +257,12 @@ fn fit_impl(
     };
     if valid_windows.is_empty() {
         return Err(GnnError::Data("the validation set has no windows".into()));
+    }
+    for (name, ds, windows) in [
+        ("training", train, &train_windows),
+        ("validation", valid, &valid_windows),
+    ] {
+        check_graphs(name, ds, windows)?;
     }
     let dims = NriDims {
         state_dims: d.state_dims,

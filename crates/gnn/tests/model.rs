@@ -901,3 +901,58 @@ fn encoder_dropout_regularises_only_the_encoder_of_the_supervised_model() {
     let e = bad.validate().unwrap_err().to_string();
     assert!(e.contains("encoder_dropout"), "{e}");
 }
+
+/// A sample with fewer than two present nodes (an all-zero sample of an imported `.npy` file
+/// is all absent) is a clear error naming the sample, not a BatchNorm panic in the first batch.
+#[test]
+fn training_refuses_samples_without_a_graph() {
+    let springs = smg_data::springs::SpringsConfig::default();
+    let make =
+        |split| smg_data::springs::generate_springs(&springs, split, 3, 2100, 7, None).unwrap();
+    let valid = make(smg_data::springs::SpringsSplit::Valid);
+    let cfg = smg_gnn::NriTrainConfig {
+        model: tiny(DecoderKind::Mlp, Supervision::Unsupervised, 2, false),
+        encoder_frames: 10,
+        context: 1,
+        prediction_steps: 2,
+        train: smg_nn::TrainConfig {
+            epochs: 1,
+            batch_size: 1,
+            ..smg_nn::TrainConfig::default()
+        },
+        ..Default::default()
+    };
+    for present in [0, 1] {
+        let mut parts = make(smg_data::springs::SpringsSplit::Train).into_parts();
+        let n = parts.dims.nodes;
+        let mut mask = vec![true; parts.dims.samples * n];
+        for node in present..n {
+            mask[n + node] = false; // sample 1
+        }
+        if let Some(edges) = parts.edges.as_mut() {
+            for i in 0..n {
+                for j in 0..n {
+                    if !(mask[n + i] && mask[n + j]) {
+                        edges[n * n + i * n + j] = 0;
+                    }
+                }
+            }
+        }
+        parts.mask = Some(mask);
+        let train = smg_data::Dataset::from_parts(parts).unwrap();
+        let err = smg_gnn::fit(&train, &valid, &cfg).map(|_| ()).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains(&format!(
+                "sample 1 of the training set has {present} present node(s) of {n}"
+            )),
+            "{text}"
+        );
+        // The same set is a valid validation set for nothing either.
+        let err = smg_gnn::fit(&valid, &train, &cfg).map(|_| ()).unwrap_err();
+        assert!(err.to_string().contains("of the validation set"), "{err}");
+    }
+    // Without the absent sample the same configuration trains.
+    let train = make(smg_data::springs::SpringsSplit::Train);
+    assert!(smg_gnn::fit(&train, &valid, &cfg).is_ok());
+}

@@ -228,9 +228,11 @@ impl StepLr {
         Ok(Self { step_size, gamma })
     }
 
-    /// The learning rate of `epoch` (0-based) for base rate `base`.
+    /// The learning rate of `epoch` (0-based) for base rate `base` (`base` itself for a
+    /// `step_size` of 0, which [`StepLr::new`] and the training loop refuse).
     pub fn lr_at(&self, base: f64, epoch: usize) -> f64 {
-        base * self.gamma.powi((epoch / self.step_size) as i32)
+        let decays = epoch.checked_div(self.step_size).unwrap_or(0);
+        base * self.gamma.powi(i32::try_from(decays).unwrap_or(i32::MAX))
     }
 }
 

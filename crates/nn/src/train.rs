@@ -249,6 +249,10 @@ fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
             expected: "a positive finite norm",
         });
     }
+    if let Some(s) = cfg.step_lr {
+        // A deserialised schedule has not been through `StepLr::new`'s checks.
+        StepLr::new(s.step_size, s.gamma)?;
+    }
     Ok(())
 }
 

@@ -448,6 +448,31 @@ fn config_errors() {
             ..
         })
     ));
+    // A schedule built field by field (as a config file's is) has not been through
+    // `StepLr::new`; step size 0 used to divide by zero in the first epoch.
+    for (step_lr, field) in [
+        (
+            smg_nn::StepLr {
+                step_size: 0,
+                gamma: 0.5,
+            },
+            "step_lr.step_size",
+        ),
+        (
+            smg_nn::StepLr {
+                step_size: 10,
+                gamma: -1.0,
+            },
+            "step_lr.gamma",
+        ),
+    ] {
+        let mut cfg = config(1, None);
+        cfg.step_lr = Some(step_lr);
+        match train(&task, &mut store, &cfg, 0) {
+            Err(NnError::Config { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{step_lr:?}: {:?}", other.map(|_| ())),
+        }
+    }
 }
 
 #[test]
