@@ -58,6 +58,34 @@ impl Dims {
     pub fn actions_per_sample(&self) -> usize {
         self.frames * self.action_dims
     }
+    /// Checks that every buffer of this shape is addressable (its length, in 4-byte values,
+    /// neither overflows nor exceeds `isize::MAX` bytes), so that the `*_len` products above
+    /// cannot wrap. Call it before allocating for a shape that came from a user or a file.
+    ///
+    /// # Errors
+    /// [`DataError::InvalidArgument`] on field `dims`, with the shape.
+    pub fn check_buffers(&self) -> Result<()> {
+        let too_big = [
+            [self.samples, self.frames, self.nodes, self.state_dims],
+            [self.samples, self.frames, self.action_dims, 1],
+            [self.samples, self.nodes, self.nodes, 1],
+        ]
+        .iter()
+        .any(|f| {
+            f.iter()
+                .try_fold(1usize, |acc, &x| acc.checked_mul(x))
+                .is_none_or(|n| n > isize::MAX as usize / 4)
+        });
+        if too_big {
+            return Err(DataError::InvalidArgument {
+                field: "dims",
+                expected: "buffer sizes that fit in memory".into(),
+                found: self.describe(),
+            });
+        }
+        Ok(())
+    }
+
     /// The shape spelled out, for messages.
     pub fn describe(&self) -> String {
         format!(
@@ -224,30 +252,17 @@ impl Dataset {
         }
         // Reject shapes whose buffer sizes overflow (e.g. from a crafted file) before any
         // length arithmetic below.
-        let too_big = [
-            [dims.samples, dims.frames, dims.nodes, dims.state_dims],
-            [dims.samples, dims.frames, dims.action_dims, 1],
-            [dims.samples, dims.nodes, dims.nodes, 1],
-        ]
-        .iter()
-        .any(|f| {
-            f.iter()
-                .try_fold(1usize, |acc, &x| acc.checked_mul(x))
-                .is_none_or(|n| n > isize::MAX as usize / 4)
-        });
-        if too_big {
-            return Err(DataError::InvalidArgument {
-                field: "dims",
-                expected: "buffer sizes that fit in memory".into(),
-                found: dims.describe(),
-            });
-        }
+        dims.check_buffers()?;
         let quantities = if quantities.is_empty() {
             vec![Quantity::new("state", dims.state_dims, "")]
         } else {
             quantities
         };
-        let qsum: usize = quantities.iter().map(|q| q.dims).sum();
+        // Checked: a crafted file's dims must not wrap around to the right total.
+        let qsum = quantities
+            .iter()
+            .try_fold(0usize, |acc, q| acc.checked_add(q.dims))
+            .unwrap_or(usize::MAX);
         if qsum != dims.state_dims || quantities.iter().any(|q| q.dims == 0) {
             return Err(DataError::QuantityDims {
                 quantities: describe_quantities(&quantities),
@@ -734,6 +749,16 @@ mod tests {
             }
         ));
         assert!(err.to_string().contains("position(1, mm)"));
+        // Dims that wrap around to the right total (a crafted file) are refused too.
+        let mut p = small();
+        p.quantities = vec![
+            Quantity::new("position", usize::MAX, "mm"),
+            Quantity::new("velocity", 3, "mm/s"),
+        ];
+        assert!(matches!(
+            Dataset::from_parts(p),
+            Err(DataError::QuantityDims { expected: 2, .. })
+        ));
     }
 
     #[test]

@@ -93,6 +93,21 @@ impl SpringsConfig {
                 length.to_string(),
             );
         }
+        // One trajectory's buffers (positions and velocities as f64, 4 values per ball and
+        // frame; springs N × N) must be addressable.
+        Dims {
+            samples: 2,
+            frames: self.frames(length),
+            nodes: self.balls,
+            state_dims: 4,
+            action_dims: 0,
+        }
+        .check_buffers()
+        .map_err(|_| DataError::InvalidArgument {
+            field: "balls, length",
+            expected: "a trajectory that fits in memory".into(),
+            found: format!("{} balls, {length} steps", self.balls),
+        })?;
         let positive = [
             ("box_size", self.box_size),
             ("dt", self.dt),
@@ -198,7 +213,20 @@ fn reflect(cfg: &SpringsConfig, loc: &mut [f64], vel: &mut [f64]) {
 }
 
 /// Simulates one trajectory of `length` steps from the stream `g`.
-pub fn simulate_springs(cfg: &SpringsConfig, length: usize, g: &mut Gaussian) -> SpringsTrajectory {
+///
+/// # Errors
+/// [`DataError::InvalidArgument`] naming the field of `cfg` (or `length`) that is out of
+/// range, as [`generate_springs`].
+pub fn simulate_springs(
+    cfg: &SpringsConfig,
+    length: usize,
+    g: &mut Gaussian,
+) -> Result<SpringsTrajectory> {
+    cfg.check(length)?;
+    Ok(simulate_checked(cfg, length, g))
+}
+
+fn simulate_checked(cfg: &SpringsConfig, length: usize, g: &mut Gaussian) -> SpringsTrajectory {
     let n = cfg.balls;
     let frames = cfg.frames(length);
     // Springs: one Bernoulli draw per unordered pair (i > j), mirrored.
@@ -288,11 +316,19 @@ pub fn generate_springs(
     progress: Option<&(dyn Fn() + Sync)>,
 ) -> Result<Dataset> {
     cfg.check(length)?;
+    Dims {
+        samples,
+        frames: cfg.frames(length),
+        nodes: cfg.balls,
+        state_dims: 4,
+        action_dims: 0,
+    }
+    .check_buffers()?;
     let trajectories: Vec<SpringsTrajectory> = (0..samples)
         .into_par_iter()
         .map(|i| {
             let mut g = Gaussian::new(rng_for(seed, split.purpose(), i as u64));
-            let traj = simulate_springs(cfg, length, &mut g);
+            let traj = simulate_checked(cfg, length, &mut g);
             if let Some(p) = progress {
                 p();
             }
@@ -358,7 +394,7 @@ mod tests {
         assert_eq!(cfg.frames(5000), 49);
         assert_eq!(cfg.frames(10000), 99);
         let mut g = Gaussian::new(rng_for(0, 1, 2));
-        let tr = simulate_springs(&cfg, 5000, &mut g);
+        let tr = simulate_springs(&cfg, 5000, &mut g).unwrap();
         assert_eq!(tr.frames, 49);
         assert_eq!(tr.loc.len(), 49 * 5 * 2);
     }
@@ -390,7 +426,7 @@ mod tests {
         let mut kinetic_swing = 0.0f64;
         for i in 0..20 {
             let mut g = Gaussian::new(rng_for(3, purpose::SPRINGS_TEST, i));
-            let tr = simulate_springs(&cfg, 10000, &mut g);
+            let tr = simulate_springs(&cfg, 10000, &mut g).unwrap();
             let frame = |t: usize| (&tr.loc[t * 10..t * 10 + 10], &tr.vel[t * 10..t * 10 + 10]);
             let e: Vec<f64> = (0..tr.frames)
                 .map(|t| springs_energy(&cfg, frame(t).0, frame(t).1, &tr.edges))
@@ -418,14 +454,14 @@ mod tests {
             ..SpringsConfig::default()
         };
         let mut g = Gaussian::new(rng_for(5, 0, 0));
-        let tr = simulate_springs(&cfg, 3000, &mut g);
+        let tr = simulate_springs(&cfg, 3000, &mut g).unwrap();
         assert!(tr.loc.iter().all(|x| x.abs() <= cfg.box_size));
         // Without springs the speed stays at vel_norm (walls only flip signs).
         let free = SpringsConfig {
             spring_prob: 0.0,
             ..SpringsConfig::default()
         };
-        let tr = simulate_springs(&free, 1000, &mut Gaussian::new(rng_for(5, 0, 1)));
+        let tr = simulate_springs(&free, 1000, &mut Gaussian::new(rng_for(5, 0, 1))).unwrap();
         for b in 0..5 {
             let (vx, vy) = (tr.vel[2 * b], tr.vel[2 * b + 1]);
             assert!(((vx * vx + vy * vy).sqrt() - 0.5).abs() < 1e-12);
@@ -472,5 +508,29 @@ mod tests {
             ..SpringsConfig::default()
         };
         assert!(generate_springs(&bad, SpringsSplit::Train, 1, 5000, 0, None).is_err());
+        // Sizes whose buffers overflow are errors, not wrapped indices or capacity panics.
+        let huge = SpringsConfig {
+            balls: 1 << 32,
+            ..SpringsConfig::default()
+        };
+        assert!(matches!(
+            generate_springs(&huge, SpringsSplit::Train, 1, 5000, 0, None),
+            Err(DataError::InvalidArgument {
+                field: "balls, length",
+                ..
+            })
+        ));
+        assert!(generate_springs(&cfg, SpringsSplit::Train, 1, usize::MAX, 0, None).is_err());
+        assert!(matches!(
+            generate_springs(&cfg, SpringsSplit::Train, usize::MAX, 5000, 0, None),
+            Err(DataError::InvalidArgument { field: "dims", .. })
+        ));
+        // The single-trajectory entry point checks its configuration too.
+        let every_step_zero = SpringsConfig {
+            sample_freq: 0,
+            ..SpringsConfig::default()
+        };
+        let mut g = Gaussian::new(rng_for(0, 0, 0));
+        assert!(simulate_springs(&every_step_zero, 5000, &mut g).is_err());
     }
 }

@@ -156,6 +156,7 @@ impl Dataset {
         }
         let (n0, n1) = (d.nodes, total_nodes);
         let nd = Dims { nodes: n1, ..d };
+        nd.check_buffers()?;
         let mut state = vec![0.0f32; nd.state_len()];
         let mut mask = vec![false; nd.mask_len()];
         let mut edges = self.edges().map(|_| vec![0u8; nd.edges_len()]);
@@ -381,6 +382,10 @@ mod tests {
         assert_eq!(p.sample_edges(1).unwrap()[1], 2);
         assert_eq!(p.sample_edges(1).unwrap()[6], 2);
         assert!(ds.pad_nodes(3).is_err());
+        assert!(matches!(
+            ds.pad_nodes(usize::MAX),
+            Err(DataError::InvalidArgument { field: "dims", .. })
+        ));
     }
 
     #[test]

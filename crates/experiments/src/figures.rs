@@ -355,6 +355,14 @@ pub fn graph_panels(path: &Path, title: &str, panels: &[(String, GraphExample)])
             .map_err(|e| err(e.to_string()))?;
         let areas = root.split_evenly((1, panels.len()));
         for (area, (name, g)) in areas.iter().zip(panels) {
+            if g.present.len() != g.nodes || g.positions.len() != g.nodes {
+                return Err(err(format!(
+                    "panel {name}: the graph has {} nodes but {} presence flags and {} positions",
+                    g.nodes,
+                    g.present.len(),
+                    g.positions.len()
+                )));
+            }
             let present: Vec<usize> = (0..g.nodes).filter(|&n| g.present[n]).collect();
             let p = |n: usize| oblique(g.positions[n]);
             let (x0, x1) = range_of(present.iter().map(|&n| p(n).0)).unwrap_or((0.0, 1.0));
@@ -518,9 +526,14 @@ mod tests {
             truth: None,
         };
         let path = dir.join("graph.svg");
-        graph_panels(&path, "g", &[("(a)".to_string(), g)]).unwrap();
+        graph_panels(&path, "g", &[("(a)".to_string(), g.clone())]).unwrap();
         assert!(std::fs::read_to_string(&path).unwrap().starts_with("<svg"));
         assert!(graph_panels(&path, "g", &[]).is_err());
+        // A record whose lengths disagree (edited by hand) is an error, not an index panic.
+        let mut short = g.clone();
+        short.present.pop();
+        let e = graph_panels(&path, "g", &[("(a)".to_string(), short)]).unwrap_err();
+        assert!(e.to_string().contains("2 presence flags"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

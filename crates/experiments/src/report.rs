@@ -482,7 +482,9 @@ fn mean_curve(
         .filter(|c| c.status == CellStatus::Done)
         .filter_map(|c| c.evals.get(set).map(&f))
         .collect();
-    let n = curves.first()?.len();
+    // Seeds of one model have curves of one length; a record edited by hand might not, so
+    // average over the common length rather than index past a shorter one.
+    let n = curves.iter().map(Vec::len).min()?;
     Some(
         (0..n)
             .map(|i| curves.iter().map(|c| c[i]).sum::<f64>() / curves.len() as f64)

@@ -78,9 +78,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("  inferred{}  truth", " ".repeat(2 * n - 7));
     let mut inferred = vec![0usize; n * n];
-    for (k, &t) in types.iter().enumerate().take(num_edges(n)) {
-        let (i, j) = edge_endpoints(n, k);
-        inferred[i * n + j] = t;
+    for (k, &t) in types.iter().enumerate() {
+        if let Some((i, j)) = edge_endpoints(n, k) {
+            inferred[i * n + j] = t;
+        }
     }
     for i in 0..n {
         let row: String = (0..n)

@@ -5,9 +5,23 @@ pub fn num_edges(n: usize) -> usize {
     n * n.saturating_sub(1)
 }
 
-/// `(receiver, sender)` of edge `e` in NRI order: edges enumerate `(i, j)`, `i ≠ j`,
+/// `(receiver, sender)` of edge `e` in NRI order, or `None` if `e ≥ n(n − 1)` (no such
+/// edge; a graph of fewer than 2 nodes has none): edges enumerate `(i, j)`, `i ≠ j`,
 /// row-major; edge `(i, j)` has receiver `i` and sender `j`, and its label is `edges[i][j]`.
-pub fn edge_endpoints(n: usize, e: usize) -> (usize, usize) {
+/// The same order as `smg_metrics::edge_endpoints`.
+///
+/// ```
+/// assert_eq!(smg_gnn::edge_endpoints(3, 2), Some((1, 0)));
+/// assert_eq!(smg_gnn::edge_endpoints(3, 6), None);
+/// assert_eq!(smg_gnn::edge_endpoints(1, 0), None);
+/// ```
+pub fn edge_endpoints(n: usize, e: usize) -> Option<(usize, usize)> {
+    (e < num_edges(n)).then(|| endpoints(n, e))
+}
+
+/// [`edge_endpoints`] for an edge known to exist (`n ≥ 2`, `e < n(n − 1)`).
+pub(crate) fn endpoints(n: usize, e: usize) -> (usize, usize) {
+    debug_assert!(e < num_edges(n), "edge {e} of {n} nodes");
     let i = e / (n - 1);
     let r = e % (n - 1);
     let j = if r < i { r } else { r + 1 };
@@ -67,7 +81,7 @@ impl EdgeIndex {
         let mut present_dst = Vec::with_capacity(batch * e);
         for b in 0..batch {
             for k in 0..e {
-                let (i, j) = edge_endpoints(nodes, k);
+                let (i, j) = endpoints(nodes, k);
                 let (r, s) = (b * nodes + i, b * nodes + j);
                 src.push(s);
                 dst.push(r);
@@ -121,8 +135,11 @@ mod tests {
     #[test]
     fn nri_edge_order() {
         // N = 3: (0,1) (0,2) (1,0) (1,2) (2,0) (2,1).
-        let ends: Vec<_> = (0..6).map(|e| edge_endpoints(3, e)).collect();
+        let ends: Vec<_> = (0..6).filter_map(|e| edge_endpoints(3, e)).collect();
         assert_eq!(ends, vec![(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]);
+        assert_eq!(edge_endpoints(3, 6), None);
+        assert_eq!(edge_endpoints(1, 0), None);
+        assert_eq!(edge_endpoints(0, 0), None);
         let g = EdgeIndex::new(2, 3, Some(&[true, true, false, true, true, true]));
         assert_eq!(g.edge_cols(), 12);
         assert_eq!(g.dst[6], 3, "second sample offsets node columns by N");

@@ -72,8 +72,11 @@ pub struct EdgeProbs {
 }
 
 impl EdgeProbs {
-    /// The most probable type of every edge, `[B, E]`.
+    /// The most probable type of every edge, `[B, E]` (empty if `types` is 0).
     pub fn argmax(&self) -> Vec<usize> {
+        if self.types == 0 {
+            return Vec::new();
+        }
         self.probs
             .chunks(self.types)
             .map(|p| {
@@ -419,7 +422,7 @@ impl Nri {
                 let mut l = Vec::with_capacity(b * ne);
                 for bi in 0..b {
                     for k in 0..ne {
-                        let (i, j) = crate::graph::edge_endpoints(n, k);
+                        let (i, j) = crate::graph::endpoints(n, k);
                         let t = e[bi * n * n + i * n + j] as usize;
                         let t = if self.config.edge_types == 2 {
                             (t != 0) as usize

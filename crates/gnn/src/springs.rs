@@ -7,7 +7,7 @@ use smg_nn::{OptimizerConfig, StepLr, TrainConfig, TrainReport};
 
 use crate::config::{DecoderKind, NriConfig, Supervision};
 use crate::error::GnnError;
-use crate::graph::{edge_endpoints, num_edges};
+use crate::graph::{endpoints, num_edges};
 use crate::model::Nri;
 use crate::train::{NriTrainConfig, fit_with};
 
@@ -166,7 +166,7 @@ pub fn springs_accuracy(model: &Nri, test: &Dataset) -> Result<(f64, f64), GnnEr
         let pred = model.infer_graph(&batch.input)?.argmax();
         for (bi, w) in chunk.iter().enumerate() {
             for k in 0..num_edges(n) {
-                let (i, j) = edge_endpoints(n, k);
+                let (i, j) = endpoints(n, k);
                 let truth = (edges[w.sample * n * n + i * n + j] != 0) as usize;
                 right += (pred[bi * num_edges(n) + k] == truth) as usize;
                 total += 1;

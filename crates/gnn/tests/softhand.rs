@@ -75,7 +75,7 @@ fn supervised_encoder_recovers_the_chain_graph_on_testset0() {
         let mut t = Vec::new();
         for b in 0..batch.input.batch() {
             for k in 0..smg_gnn::num_edges(n) {
-                let (i, j) = smg_gnn::edge_endpoints(n, k);
+                let (i, j) = smg_gnn::edge_endpoints(n, k).unwrap();
                 t.push((e[b * n * n + i * n + j] != 0) as usize);
             }
         }

@@ -305,6 +305,22 @@ fn simulate_hand_sample(
     let finger = PreparedFinger::new(&cfg.geometry, params)?;
     let frames = cfg.timing.frames;
     let n = width * POINTS_PER_FINGER;
+    // A frame count from a hand description must not overflow the buffers below.
+    Dims {
+        samples: 1,
+        frames,
+        nodes: n,
+        state_dims: 3,
+        action_dims: width,
+    }
+    .check_buffers()
+    .map_err(|_| {
+        invalid(
+            "suite.timing.frames",
+            "a number of frames whose buffers fit in memory",
+            frames,
+        )
+    })?;
     let mut state = vec![0.0f32; frames * n * 3];
     let mut actions = vec![0.0f32; frames * width];
     let mut rng = rng_for(cfg.seed, TRAJECTORY, stream);

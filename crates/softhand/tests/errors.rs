@@ -144,3 +144,14 @@ fn a_misspelt_hand_file_names_the_file_and_the_field() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_frame_count_that_overflows_the_buffers_is_an_error() {
+    let mut run = smg_softhand::suite::HandRun::default();
+    run.suite.timing.frames = usize::MAX;
+    let err = run.generate(&|_| ()).unwrap_err();
+    assert!(
+        matches!(&err, SoftHandError::InvalidParameter { name, .. } if name == "suite.timing.frames"),
+        "{err}"
+    );
+}
