@@ -240,10 +240,12 @@ impl BatchNorm1d {
     }
 
     /// Normalises `x` (`features × items`). `mask` (one entry per item, `true` = present)
-    /// excludes absent items from the batch statistics; their outputs are still computed.
+    /// excludes absent items from the batch statistics; their outputs are still computed. If
+    /// no item is present, training mode normalises with the running statistics (as
+    /// evaluation does) and leaves them unchanged.
     ///
     /// # Panics
-    /// If the mask length differs from the item count, or no item is present in training.
+    /// If the mask length differs from the item count.
     pub fn forward<T: Scalar>(
         &self,
         s: &mut Session<T>,
@@ -258,7 +260,10 @@ impl BatchNorm1d {
             self.features
         );
         let eps = T::from_f64(self.eps);
-        let xn = if s.training() {
+        // With every item masked out there are no batch statistics: the (absent) items are
+        // normalised with the running statistics, which stay as they are.
+        let all_masked = mask.is_some_and(|m| m.len() == c && !m.contains(&true));
+        let xn = if s.training() && !all_masked {
             let (mean, var, count) = match mask {
                 None => {
                     let mean = s.tape.mean_items(x);
@@ -275,7 +280,6 @@ impl BatchNorm1d {
                         m.len()
                     );
                     let count = m.iter().filter(|&&b| b).count();
-                    assert!(count > 0, "smg-nn BatchNorm1d: every item is masked out");
                     let mv = s
                         .tape
                         .constant_fn(1, c, |_, j| if m[j] { T::ONE } else { T::ZERO });

@@ -350,6 +350,30 @@ fn batchnorm_mask_excludes_absent_items() {
     .unwrap();
 }
 
+/// A batch whose items are all absent has no batch statistics: training normalises it like
+/// evaluation does and leaves the running statistics alone (it used to panic).
+#[test]
+fn batchnorm_with_every_item_masked_out_uses_the_running_statistics() {
+    let mut store = ParamStore::<f64>::new();
+    let bn = BatchNorm1d::new(&mut store, "bn", 2).unwrap();
+    let x = random_mat(2, 4, -1.0, 1.0, &mut rng(17));
+    let mut s = Session::<f64>::new();
+    s.begin(Mode::Eval, 0);
+    let xv = s.tape.constant_from(&x);
+    let y = bn.forward(&mut s, &store, xv, Some(&[false; 4]));
+    let eval = s.tape.value(y).clone();
+    s.begin(Mode::Train, 0);
+    let xv = s.tape.constant_from(&x);
+    let y = bn.forward(&mut s, &store, xv, Some(&[false; 4]));
+    assert_eq!(s.tape.value(y), &eval);
+    assert_eq!(s.pending_updates(), 0, "running statistics unchanged");
+    // One present item: batch statistics again, and an update.
+    s.begin(Mode::Train, 0);
+    let xv = s.tape.constant_from(&x);
+    bn.forward(&mut s, &store, xv, Some(&[false, true, false, false]));
+    assert_eq!(s.pending_updates(), 2);
+}
+
 #[test]
 fn batchnorm_input_gradient() {
     // BatchNorm's gradient with respect to its input goes through the batch statistics.
