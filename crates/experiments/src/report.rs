@@ -692,7 +692,7 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
     if finished < res.cells.len() {
         let _ = writeln!(
             md,
-            "**Partial report: {finished} of {} cells finished.** Each mean ± std is over the seeds of its row that finished (`tables/*.csv` and `*.json` give that number, `n`; below, a single seed is marked `(1 seed)`).\n",
+            "**Partial report: {finished} of {} cells finished.** Each mean ± std is over the seeds of its row that finished (the `… seeds` columns of `tables/*.csv` and `n` in `tables/*.json` give that number; below, a single seed is marked `(1 seed)`).\n",
             res.cells.len()
         );
     }

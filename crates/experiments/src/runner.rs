@@ -12,7 +12,8 @@
 //!     eval-<set>.json  metrics on one test set, keyed by the evaluation configuration
 //! ```
 //! A model configuration used by several experiments (e.g. unsupervised NRI-rnn with ps = 10
-//! appears in all five) is trained once. Records are written atomically and carry their key;
+//! appears in four, or five when the profile gives the edge-type rows no overrides of their
+//! own) is trained once. Records are written atomically and carry their key;
 //! a record with another key (changed configuration) is ignored and recomputed, so an
 //! interrupted run resumes exactly where it stopped and a changed configuration retrains.
 
