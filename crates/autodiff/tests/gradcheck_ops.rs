@@ -47,7 +47,16 @@ fn binary_all(name: &str, lo: f64, hi: f64, f: impl Fn(&mut Tape<f64>, Var, Var)
 
 #[test]
 fn matmul_all_transpose_combinations() {
-    for &(m, k, n) in &[(1, 1, 1), (1, 4, 1), (3, 1, 5), (4, 3, 2), (2, 6, 7)] {
+    // M ≤ 4 takes the fixed-order thin kernels, larger M faer's general product.
+    for &(m, k, n) in &[
+        (1, 1, 1),
+        (1, 4, 1),
+        (3, 1, 5),
+        (4, 3, 2),
+        (2, 6, 7),
+        (6, 3, 5),
+        (9, 4, 2),
+    ] {
         check("matmul", &[(m, k), (k, n)], -1.0, 1.0, |t, v| {
             t.matmul(v[0], v[1])
         });
@@ -61,7 +70,7 @@ fn matmul_all_transpose_combinations() {
             t.matmul_t(v[0], true, v[1], true)
         });
     }
-    for &(m, k, n) in &[(1, 1, 1), (3, 1, 5), (4, 3, 2), (2, 6, 7)] {
+    for &(m, k, n) in &[(1, 1, 1), (3, 1, 5), (4, 3, 2), (2, 6, 7), (7, 5, 3)] {
         check("linear", &[(m, k), (k, n), (m, 1)], -1.0, 1.0, |t, v| {
             t.linear(v[0], v[1], Some(v[2]))
         });
@@ -73,6 +82,31 @@ fn matmul_all_transpose_combinations() {
     check("matmul_self", &[(4, 3)], -1.0, 1.0, |t, v| {
         t.matmul_t(v[0], true, v[0], false)
     });
+    check("matmul_self_wide", &[(4, 6)], -1.0, 1.0, |t, v| {
+        t.matmul_t(v[0], true, v[0], false)
+    });
+}
+
+/// The checker itself: a wrong gradient is reported. (`x·stop(x)` has gradient `x`, while
+/// finite differences of the same function give `2x`.)
+#[test]
+fn gradcheck_reports_a_wrong_gradient() {
+    let x = random_mat(3, 2, 0.5, 1.5, &mut rng(5));
+    let wrong = gradcheck(
+        std::slice::from_ref(&x),
+        GradcheckOptions::default(),
+        |t, v| {
+            let d = t.detach(v[0]);
+            t.mul(v[0], d)
+        },
+    );
+    let err = wrong.expect_err("a detached factor makes the analytic gradient half the numeric");
+    assert!(
+        (err.numeric - 2.0 * err.analytic).abs() < 1e-6 * err.numeric.abs(),
+        "{err:?}"
+    );
+    // The same function without the detach passes.
+    assert!(gradcheck(&[x], GradcheckOptions::default(), |t, v| t.mul(v[0], v[0])).is_ok());
 }
 
 #[test]
@@ -123,7 +157,7 @@ fn elementwise_unary() {
 }
 
 #[test]
-fn mask_detach_straight_through() {
+fn mul_mask() {
     for &(r, c) in &SHAPES {
         let mask = Mat::from_fn(r, c, |i, j| if (i * 3 + j) % 3 == 0 { 0.0 } else { 2.0 });
         check("mul_mask", &[(r, c)], -1.0, 1.0, |t, v| {
@@ -169,6 +203,11 @@ fn detach_and_straight_through_semantics() {
     );
     let d = t.detach(a);
     let x = t.add(st, d);
+    // Weighted by R, so the gradient reaching `b` must be R element by element (an all-ones
+    // upstream gradient would not tell a correct backward from a constant one).
+    let r = Mat::from_fn(2, 2, |i, j| 0.25 + i as f64 - 1.5 * j as f64);
+    let rv = t.constant(r.clone());
+    let x = t.mul(x, rv);
     let loss = t.sum(x);
     let mut g = smg_autodiff::Gradients::new();
     t.backward(loss, &mut g);
@@ -176,7 +215,11 @@ fn detach_and_straight_through_semantics() {
         t.grad(a).is_none(),
         "no gradient through straight-through's forward or detach"
     );
-    assert_eq!(t.grad(b).unwrap()[(1, 1)], 1.0);
+    assert_eq!(
+        t.grad(b).unwrap(),
+        &r,
+        "the upstream gradient passes to b unchanged"
+    );
 }
 
 #[test]
@@ -361,13 +404,15 @@ fn messages_unfused(
 
 #[test]
 fn edge_messages_gradients() {
-    // 3 samples × 9 nodes = 216 edges: more than one block of the fused kernel.
-    let (src, dst) = full_graph(3, 9);
+    // 4 samples × 9 nodes = 288 edges: a full block of the fused kernel (256 edge columns)
+    // and a partial one, so the gradients cross a block boundary.
+    let (src, dst) = full_graph(4, 9);
     let e = src.len();
+    assert!(e > 256 && e < 512, "{e}");
     for act in [MessageAct::Tanh, MessageAct::Relu] {
         check(
             "edge_messages",
-            &[(3, 27), (3, 27), (3, 1), (2, 3), (2, 1), (1, e)],
+            &[(3, 36), (3, 36), (3, 1), (2, 3), (2, 1), (1, e)],
             -1.0,
             1.0,
             |t, v| {
@@ -380,7 +425,7 @@ fn edge_messages_gradients() {
                     v[5],
                     &src,
                     &dst,
-                    27,
+                    36,
                     act,
                 )
             },

@@ -101,7 +101,13 @@ fn check_springs_fails_loudly_below_the_threshold() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(v["edge_accuracy_perm"].as_f64().unwrap() >= 0.5);
+    // K = 2: the relabelling-invariant accuracy is the better of the two labellings.
+    let acc = v["edge_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&acc), "{acc}");
+    assert_eq!(
+        v["edge_accuracy_perm"].as_f64().unwrap(),
+        acc.max(1.0 - acc)
+    );
     assert_eq!(v["settings"]["hidden"], 8);
     assert_eq!(v["settings"]["decoder_hidden"], 4);
 }

@@ -82,7 +82,19 @@ fn train_evaluate_infer_predict_round_trip() {
         "--json",
     ]))
     .unwrap();
-    assert!(json["mse"]["mse_10"].as_f64().unwrap() >= 0.0);
+    // A real error (0 would mean the targets leaked into the input), consistent with the
+    // per-step and cumulative curves of the same JSON.
+    let mse_10 = json["mse"]["mse_10"].as_f64().unwrap();
+    assert!(mse_10 > 0.0 && mse_10.is_finite(), "{json}");
+    let curve = |name: &str, k: usize| json[name][k].as_f64().unwrap();
+    assert!(
+        (curve("per_step", 9) - mse_10).abs() <= 1e-12 * mse_10,
+        "{json}"
+    );
+    assert!(
+        (curve("cumulative", 9) / 10.0 - mse_10).abs() <= 1e-12 * mse_10,
+        "{json}"
+    );
     assert!(json.get("edge_f1").is_none());
 
     let nri = d.join("nri");

@@ -410,8 +410,11 @@ mod tests {
         // Noise of one sample does not depend on the other samples.
         let alone = ds.select(&[1]).unwrap().add_noise(0.5, 3).unwrap();
         assert_ne!(alone.sample_state(0), a.sample_state(1)); // index-keyed: sample 0 stream
-        let shifted = ds.select(&[0, 1]).unwrap().add_noise(0.5, 3).unwrap();
-        assert_eq!(shifted.sample_state(1), a.sample_state(1));
+        // Another sample 0 (here a copy of sample 1) leaves sample 1's noisy state as it was.
+        assert_ne!(ds.sample_state(0), ds.sample_state(1));
+        let other_first = ds.select(&[1, 1]).unwrap().add_noise(0.5, 3).unwrap();
+        assert_eq!(other_first.sample_state(1), a.sample_state(1));
+        assert_ne!(other_first.sample_state(0), a.sample_state(0));
     }
 
     #[test]

@@ -458,6 +458,19 @@ mod tests {
         batch.input.check_prediction("hold-last", &hold).unwrap();
         assert_ne!(hold.data, batch.target.data);
         assert_eq!(hold.at(0, 4, 0), batch.input.context.state.at(0, 3, 0));
+        // The step actions one frame late (each step driven by the next frame's action, as an
+        // off-by-one would give): the integrator is no longer exact.
+        let mut late = batch.input.clone();
+        let (h, f) = (spec.horizon, ds.dims().action_dims);
+        for (w, win) in windows.iter().enumerate() {
+            for k in 0..h {
+                let frame = (win.start + spec.context + k).min(ds.dims().frames - 1);
+                late.step_actions.data[(w * h + k) * f..(w * h + k + 1) * f]
+                    .copy_from_slice(ds.action_at(win.sample, frame));
+            }
+        }
+        assert_ne!(late.step_actions.data, batch.input.step_actions.data);
+        assert_ne!(Integrator.predict(&late).unwrap().data, batch.target.data);
     }
 
     #[test]

@@ -2,12 +2,9 @@
 //!
 //! A [`ModelSpec`] names a model (kind, supervision, edge types, prediction step); [`fit`]
 //! trains it, [`load`] reads a trained one back, and both return a [`TrainedModel`] — a
-//! [`ForwardModel`] that may also infer graphs. To add a family: give it a [`ModelKind`], an
-//! arm in [`available`], [`fit`] and [`load`], and nothing else changes (experiments, caching,
-//! evaluation and reports only see [`TrainedModel`]).
-//!
-//! Families whose crate is not part of this build answer [`available`] with the reason; the
-//! runner then reports their rows as *not run* with that reason instead of inventing numbers.
+//! [`ForwardModel`] that may also infer graphs. To add a family: give it a [`ModelKind`] and
+//! an arm in the families' `fit` and `load`, and nothing else changes (experiments, caching,
+//! evaluation and reports only see [`TrainedModel`]). Every family is part of every build.
 
 use std::path::Path;
 
@@ -267,12 +264,6 @@ pub struct FitRequest<'a> {
     pub progress: &'a ProgressBar,
 }
 
-/// Whether `kind` can be trained and loaded in this build; `Err` holds the reason.
-pub fn available(kind: ModelKind) -> std::result::Result<(), String> {
-    let _ = kind;
-    Ok(())
-}
-
 /// Trains `req.spec`.
 ///
 /// The summary's [`FitSummary::seconds`] is the training loop's wall time summed over its
@@ -337,6 +328,5 @@ mod tests {
         for k in ALL_KINDS {
             assert_eq!(ModelKind::parse(k.name()), Some(k));
         }
-        assert!(available(ModelKind::HoldLast).is_ok());
     }
 }

@@ -333,10 +333,7 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
     let root = opts.out.join(&profile.name);
     let mut cells = plan(&profile, &experiments, profile.seeds);
     let ui = Ui::new(opts.progress);
-    let runnable = cells
-        .iter()
-        .filter(|c| registry::available(c.spec.kind).is_ok())
-        .count();
+    let runnable = cells.len();
     let overall = ui.bar(
         runnable as u64,
         "cells {bar:30.green} {pos}/{len} [{elapsed_precise}] {msg}",
@@ -353,16 +350,6 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
     let progress = Mutex::new((Work::default(), 0usize));
     let run_one = |cell: &mut CellResult| {
         let mut work = Work::default();
-        if let Err(reason) = registry::available(cell.spec.kind) {
-            cell.status = CellStatus::NotRun { reason };
-            work.not_run += 1;
-            progress
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner)
-                .0
-                .add(&work);
-            return;
-        }
         overall.set_message(format!(
             "last started: {} seed {}",
             cell.spec.label(),

@@ -479,3 +479,31 @@ fn dropout_masks_are_seeded_and_scaled() {
     assert_eq!(d.forward(&mut s, x), x, "identity in eval mode");
     assert!(smg_nn::Dropout::new(1.0).is_err());
 }
+
+/// The parameter checker itself reports a wrong gradient: `w·stop(w)` has gradient `w`,
+/// finite differences of it `2w`.
+#[test]
+fn gradcheck_params_reports_a_wrong_gradient() {
+    let mut store = ParamStore::<f64>::new();
+    let w = store
+        .add_param("w", random_mat(2, 3, 0.5, 1.5, &mut rng(3)))
+        .unwrap();
+    let err = gradcheck_params(&store, Mode::Train, GradcheckOptions::default(), |s, p| {
+        let v = s.param(p, w);
+        let d = s.tape.detach(v);
+        s.tape.mul(v, d)
+    })
+    .expect_err("a detached factor halves the analytic gradient");
+    assert_eq!(err.input, w.index());
+    assert!(
+        (err.numeric - 2.0 * err.analytic).abs() < 1e-6 * err.numeric.abs(),
+        "{err:?}"
+    );
+    assert!(
+        gradcheck_params(&store, Mode::Train, GradcheckOptions::default(), |s, p| {
+            let v = s.param(p, w);
+            s.tape.mul(v, v)
+        })
+        .is_ok()
+    );
+}
