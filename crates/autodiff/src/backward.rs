@@ -539,6 +539,9 @@ pub(crate) fn run<T: Scalar>(tape: &mut Tape<T>, loss: u32, store: &mut Gradient
             Op::EdgeMessages(m) => {
                 crate::message::backward(m, &g, vals, nodes, slots, indices, pool, par);
             }
+            Op::BatchNorm(op) => {
+                crate::norm::backward(op, &g, vals, nodes, slots, pool);
+            }
             Op::StraightThrough { grad_to } => {
                 if let Some((d, f)) = slot!(grad_to) {
                     acc1(d, f, &g, |x| x);

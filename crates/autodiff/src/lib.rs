@@ -55,6 +55,7 @@ mod grads;
 mod kernels;
 mod lstm;
 mod message;
+mod norm;
 mod scalar;
 mod tape;
 
@@ -67,6 +68,7 @@ pub use gradcheck::{
 };
 pub use grads::{Gradients, ParamId};
 pub use message::MessageAct;
+pub use norm::BatchNormOut;
 pub use scalar::{Scalar, exp_f32, tanh_f32};
 pub use tape::{Tape, TapeMemory, Var};
 

@@ -104,6 +104,8 @@ pub(crate) enum Op<T> {
     },
     /// The fused edge-message layer ([`Tape::edge_messages`]).
     EdgeMessages(crate::message::EdgeMessagesOp),
+    /// The fused training-mode batch normalisation ([`Tape::batch_norm`]).
+    BatchNorm(crate::norm::BatchNormOp),
     /// The gate activations of the fused LSTM cell ([`Tape::lstm_cell`]).
     LstmGates {
         gi: u32,

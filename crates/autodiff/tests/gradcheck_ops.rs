@@ -529,3 +529,114 @@ fn edge_messages_match_the_unfused_composition() {
         }
     }
 }
+
+/// The batch normalisation written as separate tape operations (as smg-nn composed it).
+fn batch_norm_unfused(
+    t: &mut Tape<f64>,
+    x: Var,
+    g: Var,
+    b: Var,
+    mask: Option<&[bool]>,
+    eps: f64,
+) -> Var {
+    let c = t.value(x).ncols();
+    let present: Vec<bool> = mask.map_or(vec![true; c], <[bool]>::to_vec);
+    let n = present.iter().filter(|&&p| p).count() as f64;
+    let mv = t.constant_fn(1, c, |_, j| if present[j] { 1.0 } else { 0.0 });
+    let xm = t.mul_row(x, mv);
+    let sum = t.sum_items(xm);
+    let mean = t.scale(sum, 1.0 / n);
+    let nm = t.neg(mean);
+    let xc = t.add_col(x, nm);
+    let sq = t.square(xc);
+    let sqm = t.mul_row(sq, mv);
+    let ss = t.sum_items(sqm);
+    let var = t.scale(ss, 1.0 / n);
+    let ve = t.shift(var, eps);
+    let sd = t.sqrt(ve);
+    let (r, _) = t.shape(x);
+    let one = t.full(r, 1, 1.0);
+    let inv = t.div(one, sd);
+    let xn = t.mul_col(xc, inv);
+    let y = t.mul_col(xn, g);
+    t.add_col(y, b)
+}
+
+#[test]
+fn batch_norm_gradients_with_and_without_a_mask() {
+    let mask = [true, false, true, true, false, true, true];
+    for m in [None, Some(&mask[..])] {
+        for &(r, c) in &[(1, 7), (3, 7)] {
+            check(
+                "batch_norm",
+                &[(r, c), (r, 1), (r, 1)],
+                -1.0,
+                1.0,
+                |t, v| t.batch_norm(v[0], v[1], v[2], m, 1e-5).y,
+            );
+        }
+    }
+    // One present item: zero variance, the output is β (ε keeps it finite).
+    let one = [false, false, true, false];
+    check(
+        "batch_norm_one",
+        &[(2, 4), (2, 1), (2, 1)],
+        -1.0,
+        1.0,
+        |t, v| t.batch_norm(v[0], v[1], v[2], Some(&one), 1e-3).y,
+    );
+}
+
+#[test]
+fn batch_norm_matches_the_unfused_composition() {
+    let mut r = rng(43);
+    let (f, c) = (5, 300);
+    let x0 = random_mat(f, c, -2.0, 3.0, &mut r);
+    let g0 = random_mat(f, 1, 0.5, 1.5, &mut r);
+    let b0 = random_mat(f, 1, -0.5, 0.5, &mut r);
+    let up = random_mat(f, c, -1.0, 1.0, &mut r);
+    let mask: Vec<bool> = (0..c).map(|j| j % 7 != 3).collect();
+    for m in [None, Some(&mask[..])] {
+        let run = |fused: bool| {
+            let mut t = Tape::<f64>::new();
+            let (x, g, b) = (t.var_from(&x0), t.var_from(&g0), t.var_from(&b0));
+            let y = if fused {
+                let out = t.batch_norm(x, g, b, m, 1e-5);
+                // The statistics it returns are those of the present items.
+                let n = m.map_or(c, |m| m.iter().filter(|&&p| p).count()) as f64;
+                let present = |j: usize| m.is_none_or(|m| m[j]);
+                for i in 0..f {
+                    let mu = (0..c)
+                        .filter(|&j| present(j))
+                        .map(|j| x0[(i, j)])
+                        .sum::<f64>()
+                        / n;
+                    let var = (0..c)
+                        .filter(|&j| present(j))
+                        .map(|j| (x0[(i, j)] - mu).powi(2))
+                        .sum::<f64>()
+                        / n;
+                    assert!((out.mean[(i, 0)] - mu).abs() < 1e-12);
+                    assert!((out.var[(i, 0)] - var).abs() < 1e-12);
+                }
+                out.y
+            } else {
+                batch_norm_unfused(&mut t, x, g, b, m, 1e-5)
+            };
+            let u = t.constant_from(&up);
+            let p = t.mul(y, u);
+            let loss = t.sum(p);
+            t.backward(loss, &mut smg_autodiff::Gradients::new());
+            let grads = [x, g, b].map(|v| t.grad(v).unwrap().clone());
+            (t.value(y).clone(), grads)
+        };
+        let ((ya, ga), (yb, gb)) = (run(true), run(false));
+        let close = |a: &Mat<f64>, b: &Mat<f64>| {
+            (0..a.ncols()).all(|j| (0..a.nrows()).all(|i| (a[(i, j)] - b[(i, j)]).abs() < 1e-10))
+        };
+        assert!(close(&ya, &yb));
+        for (a, b) in ga.iter().zip(&gb) {
+            assert!(close(a, b));
+        }
+    }
+}

@@ -260,43 +260,21 @@ impl BatchNorm1d {
             self.features
         );
         let eps = T::from_f64(self.eps);
+        if let Some(m) = mask {
+            assert!(
+                m.len() == c,
+                "smg-nn BatchNorm1d: mask has {} entries for {c} items",
+                m.len()
+            );
+        }
         // With every item masked out there are no batch statistics: the (absent) items are
         // normalised with the running statistics, which stay as they are.
-        let all_masked = mask.is_some_and(|m| m.len() == c && !m.contains(&true));
-        let xn = if s.training() && !all_masked {
-            let (mean, var, count) = match mask {
-                None => {
-                    let mean = s.tape.mean_items(x);
-                    let nm = s.tape.neg(mean);
-                    let xc = s.tape.add_col(x, nm);
-                    let sq = s.tape.square(xc);
-                    let var = s.tape.mean_items(sq);
-                    (mean, (xc, var), c)
-                }
-                Some(m) => {
-                    assert!(
-                        m.len() == c,
-                        "smg-nn BatchNorm1d: mask has {} entries for {c} items",
-                        m.len()
-                    );
-                    let count = m.iter().filter(|&&b| b).count();
-                    let mv = s
-                        .tape
-                        .constant_fn(1, c, |_, j| if m[j] { T::ONE } else { T::ZERO });
-                    let inv = T::ONE / T::from_usize(count);
-                    let xm = s.tape.mul_row(x, mv);
-                    let sum = s.tape.sum_items(xm);
-                    let mean = s.tape.scale(sum, inv);
-                    let nm = s.tape.neg(mean);
-                    let xc = s.tape.add_col(x, nm);
-                    let sq = s.tape.square(xc);
-                    let sqm = s.tape.mul_row(sq, mv);
-                    let ss = s.tape.sum_items(sqm);
-                    let var = s.tape.scale(ss, inv);
-                    (mean, (xc, var), count)
-                }
-            };
-            let (xc, var) = var;
+        let all_masked = mask.is_some_and(|m| !m.contains(&true));
+        let g = s.param(p, self.weight);
+        let b = s.param(p, self.bias);
+        if s.training() && !all_masked && c > 0 {
+            let out = s.tape.batch_norm(x, g, b, mask, eps);
+            let count = mask.map_or(c, |m| m.iter().filter(|&&v| v).count());
             // Running statistics (unbiased variance, as PyTorch).
             let mom = self.momentum;
             let unbias = if count > 1 {
@@ -304,33 +282,27 @@ impl BatchNorm1d {
             } else {
                 1.0
             };
-            let (mv, vv) = (s.tape.value(mean), s.tape.value(var));
             let (rm, rv) = (p.value(self.running_mean), p.value(self.running_var));
             let new_mean = Mat::from_fn(r, 1, |i, _| {
-                T::from_f64((1.0 - mom) * rm[(i, 0)].to_f64() + mom * mv[(i, 0)].to_f64())
+                T::from_f64((1.0 - mom) * rm[(i, 0)].to_f64() + mom * out.mean[(i, 0)].to_f64())
             });
             let new_var = Mat::from_fn(r, 1, |i, _| {
-                T::from_f64((1.0 - mom) * rv[(i, 0)].to_f64() + mom * unbias * vv[(i, 0)].to_f64())
+                T::from_f64(
+                    (1.0 - mom) * rv[(i, 0)].to_f64() + mom * unbias * out.var[(i, 0)].to_f64(),
+                )
             });
             s.queue_update(self.running_mean, new_mean);
             s.queue_update(self.running_var, new_var);
-            let ve = s.tape.shift(var, eps);
-            let sd = s.tape.sqrt(ve);
-            let one = s.tape.full(r, 1, T::ONE);
-            let inv = s.tape.div(one, sd);
-            s.tape.mul_col(xc, inv)
-        } else {
-            let rm = p.value(self.running_mean);
-            let rv = p.value(self.running_var);
-            let nm = s.tape.constant_fn(r, 1, |i, _| -rm[(i, 0)]);
-            let inv = s
-                .tape
-                .constant_fn(r, 1, |i, _| T::ONE / (rv[(i, 0)] + eps).sqrt());
-            let xc = s.tape.add_col(x, nm);
-            s.tape.mul_col(xc, inv)
-        };
-        let g = s.param(p, self.weight);
-        let b = s.param(p, self.bias);
+            return out.y;
+        }
+        let rm = p.value(self.running_mean);
+        let rv = p.value(self.running_var);
+        let nm = s.tape.constant_fn(r, 1, |i, _| -rm[(i, 0)]);
+        let inv = s
+            .tape
+            .constant_fn(r, 1, |i, _| T::ONE / (rv[(i, 0)] + eps).sqrt());
+        let xc = s.tape.add_col(x, nm);
+        let xn = s.tape.mul_col(xc, inv);
         let y = s.tape.mul_col(xn, g);
         s.tape.add_col(y, b)
     }

@@ -488,7 +488,7 @@ fn epoch_order_is_a_seeded_permutation() {
 
 /// A checkpoint written by the format-1 code itself (`d170518`: the regression task of
 /// `resume_equals_uninterrupted`, 3 of 7 epochs) still loads, counts its epochs as 0 s, and
-/// resumes to the same result as an uninterrupted training.
+/// resumes to the result of an uninterrupted training (to rounding: see below).
 #[test]
 fn a_format_1_checkpoint_loads_and_resumes() {
     let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -508,12 +508,29 @@ fn a_format_1_checkpoint_loads_and_resumes() {
     let ck = smg_nn::Checkpoint::load(&path, arch).unwrap();
     let state = ck.train.unwrap();
     assert_eq!((ck.epoch, state.epochs_done, state.seconds), (3, 3, 0.0));
-    assert_eq!(state.train_losses, full.train_losses[..3]);
+    // The fixture's numbers come from the code of d170518, whose batch normalisation was
+    // composed op by op; the fused one of today rounds differently in the last bits, so the
+    // resumed training is compared to an uninterrupted one to rounding (bit-identical
+    // resumption at one code version is `resume_equals_uninterrupted`'s).
+    let near = |a: &[f64], b: &[f64]| {
+        a.len() == b.len()
+            && a.iter()
+                .zip(b)
+                .all(|(x, y)| (x - y).abs() <= 1e-5 * y.abs())
+    };
+    assert!(near(&state.train_losses, &full.train_losses[..3]));
     let rest = train(&task2, &mut s2, &config(7, Some(path.clone())), arch).unwrap();
     assert_eq!(rest.resumed_from, Some(3));
-    assert_eq!(rest.train_losses, full.train_losses);
-    assert_eq!(rest.valid_losses, full.valid_losses);
-    assert_eq!(tensors(&s2), tensors(&s1));
+    assert!(
+        near(&rest.train_losses, &full.train_losses),
+        "{rest:?} vs {full:?}"
+    );
+    assert!(near(&rest.valid_losses, &full.valid_losses));
+    for (a, b) in tensors(&s2).iter().zip(&tensors(&s1)) {
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "{x} vs {y}");
+        }
+    }
     // Saved again, it is a format-2 file.
     let again = std::fs::read(&path).unwrap();
     assert_eq!(
