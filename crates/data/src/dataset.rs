@@ -65,10 +65,12 @@ impl Dims {
     /// # Errors
     /// [`DataError::InvalidArgument`] on field `dims`, with the shape.
     pub fn check_buffers(&self) -> Result<()> {
+        // At least one sample, so that the per-sample products are checked too.
+        let samples = self.samples.max(1);
         let too_big = [
-            [self.samples, self.frames, self.nodes, self.state_dims],
-            [self.samples, self.frames, self.action_dims, 1],
-            [self.samples, self.nodes, self.nodes, 1],
+            [samples, self.frames, self.nodes, self.state_dims],
+            [samples, self.frames, self.action_dims, 1],
+            [samples, self.nodes, self.nodes, 1],
         ]
         .iter()
         .any(|f| {

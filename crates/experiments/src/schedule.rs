@@ -67,8 +67,8 @@ pub fn plan_workers(
             let note = match (fits, available_mib) {
                 (Some(f), Some(m)) if n > f => Some(format!(
                     "--jobs {n}: {n} cells may need up to {} MiB (≈ {CELL_MEMORY_MIB} MiB each at \
-                     paper size), {m} MiB is available; a cell killed for lack of memory resumes \
-                     from its last epoch on the next run",
+                     paper size), {m} MiB is available; if the run runs out of memory it ends, and \
+                     the next run resumes every cell from its last finished epoch",
                     n as u64 * CELL_MEMORY_MIB
                 )),
                 _ => None,
@@ -109,11 +109,37 @@ pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
     workers_here(jobs).count
 }
 
-/// Memory available to new work, MiB: `MemAvailable` of `/proc/meminfo` (Linux); `None`
-/// where that cannot be read.
+/// Memory available to new work, MiB: `MemAvailable` of `/proc/meminfo` (Linux), or less if
+/// the process' cgroup (v2: `memory.max − memory.current`; v1: `memory.limit_in_bytes −
+/// memory.usage_in_bytes`) leaves less — inside a container `/proc/meminfo` shows the host's
+/// memory. `None` where neither can be read.
 pub fn available_memory_mib() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    mem_available_mib(&text)
+    let host = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|t| mem_available_mib(&t));
+    let read = |p: &str| std::fs::read_to_string(p).ok();
+    let cgroup = cgroup_headroom_mib(
+        read("/sys/fs/cgroup/memory.max")
+            .or_else(|| read("/sys/fs/cgroup/memory/memory.limit_in_bytes")),
+        read("/sys/fs/cgroup/memory.current")
+            .or_else(|| read("/sys/fs/cgroup/memory/memory.usage_in_bytes")),
+    );
+    match (host, cgroup) {
+        (Some(h), Some(c)) => Some(h.min(c)),
+        (h, c) => h.or(c),
+    }
+}
+
+/// A cgroup's memory headroom, MiB, from its limit and usage files (bytes; a limit of `max`,
+/// or one too large to be a real limit, means none).
+fn cgroup_headroom_mib(limit: Option<String>, usage: Option<String>) -> Option<u64> {
+    let limit: u64 = limit?.trim().parse().ok()?;
+    // cgroup v1 reports "no limit" as a huge number (about 2^63 rounded to pages).
+    if limit >= 1 << 60 {
+        return None;
+    }
+    let usage: u64 = usage.and_then(|u| u.trim().parse().ok()).unwrap_or(0);
+    Some(limit.saturating_sub(usage) / (1024 * 1024))
 }
 
 /// `MemAvailable` (kB in the file) of a `/proc/meminfo` text, in MiB.
@@ -330,6 +356,32 @@ mod tests {
             "{p:?}"
         );
         assert_eq!(plan(4, 2, None).note, None);
+    }
+
+    #[test]
+    fn a_cgroup_limit_lowers_the_available_memory() {
+        let s = |t: &str| Some(t.to_string());
+        // 8 GiB limit, 3 GiB used: 5 GiB of headroom.
+        assert_eq!(
+            cgroup_headroom_mib(s("8589934592\n"), s("3221225472\n")),
+            Some(5120)
+        );
+        assert_eq!(
+            cgroup_headroom_mib(s("max\n"), s("1024\n")),
+            None,
+            "v2: no limit"
+        );
+        assert_eq!(
+            cgroup_headroom_mib(s("9223372036854771712\n"), s("1024\n")),
+            None,
+            "v1: no limit"
+        );
+        assert_eq!(
+            cgroup_headroom_mib(s("1048576"), s("4194304")),
+            Some(0),
+            "over the limit"
+        );
+        assert_eq!(cgroup_headroom_mib(None, s("1")), None);
     }
 
     #[test]

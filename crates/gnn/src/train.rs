@@ -202,10 +202,10 @@ pub fn fit_with(
     fit_impl(train, valid, cfg, Some(on_epoch))
 }
 
-/// Every sample a window comes from must have at least two present nodes: BatchNorm's batch
-/// statistics and the per-node loss normalisation need present nodes and edges, and a sample
-/// without an edge has nothing for an NRI to learn from (an all-zero sample of an imported
-/// `.npy` file is all absent, for instance).
+/// Every sample a window comes from must have at least two present nodes: a sample without
+/// an edge has nothing for an NRI to learn from (an all-zero sample of an imported `.npy`
+/// file is all absent, for instance), and a batch of such samples would contribute no batch
+/// statistics and no loss. Refusing it names the sample instead of training on nothing.
 fn check_graphs(name: &str, ds: &Dataset, windows: &[ForecastWindow]) -> Result<(), GnnError> {
     let mut last = None;
     for w in windows {

@@ -510,7 +510,7 @@ fn springs_pipeline_runs_and_its_loss_falls() {
     assert_eq!(r.valid_accuracy.len(), 2);
     for (e, &a) in seen.iter().zip(&r.valid_accuracy) {
         assert_eq!(e.valid_accuracy, a);
-        assert!(a.is_finite() && a <= 1.0, "{a}");
+        assert!((0.0..=1.0).contains(&a), "{a}");
     }
     assert_eq!(seen[1].train_loss, r.training.train_losses[1]);
     assert!(

@@ -242,7 +242,7 @@ impl BatchNorm1d {
     /// Normalises `x` (`features × items`). `mask` (one entry per item, `true` = present)
     /// excludes absent items from the batch statistics; their outputs are still computed. If
     /// no item is present, training mode normalises with the running statistics (as
-    /// evaluation does) and leaves them unchanged.
+    /// evaluation does) and queues them unchanged as its update.
     ///
     /// # Panics
     /// If the mask length differs from the item count.
@@ -294,6 +294,16 @@ impl BatchNorm1d {
             s.queue_update(self.running_mean, new_mean);
             s.queue_update(self.running_var, new_var);
             return out.y;
+        }
+        if s.training() && all_masked {
+            // Unchanged statistics, queued all the same: sharded training merges the shards'
+            // updates by position, so every shard must queue the same updates.
+            let (rm, rv) = (
+                p.value(self.running_mean).clone(),
+                p.value(self.running_var).clone(),
+            );
+            s.queue_update(self.running_mean, rm);
+            s.queue_update(self.running_var, rv);
         }
         let rm = p.value(self.running_mean);
         let rv = p.value(self.running_var);

@@ -351,7 +351,7 @@ fn batchnorm_mask_excludes_absent_items() {
 }
 
 /// A batch whose items are all absent has no batch statistics: training normalises it like
-/// evaluation does and leaves the running statistics alone (it used to panic).
+/// evaluation does and leaves the running statistics as they are (it used to panic).
 #[test]
 fn batchnorm_with_every_item_masked_out_uses_the_running_statistics() {
     let mut store = ParamStore::<f64>::new();
@@ -366,7 +366,13 @@ fn batchnorm_with_every_item_masked_out_uses_the_running_statistics() {
     let xv = s.tape.constant_from(&x);
     let y = bn.forward(&mut s, &store, xv, Some(&[false; 4]));
     assert_eq!(s.tape.value(y), &eval);
-    assert_eq!(s.pending_updates(), 0, "running statistics unchanged");
+    // The update is queued all the same (sharded training pairs the shards' updates by
+    // position), with the statistics unchanged.
+    let ups = s.take_updates();
+    assert_eq!(ups.len(), 2);
+    for (id, m) in &ups {
+        assert_eq!(m, store.value(*id));
+    }
     // One present item: batch statistics again, and an update.
     s.begin(Mode::Train, 0);
     let xv = s.tape.constant_from(&x);
