@@ -17,8 +17,9 @@
 //!
 //! Files are written to a temporary file in the same directory, flushed to disk and renamed
 //! into place, so readers never see a partial file. Loading checks magic, version, length,
-//! checksum, the header against the payload, and re-validates the data set; each failure is a
-//! distinct [`DataError`] naming the file.
+//! checksum, the header against the payload, decodes with a bound on the memory a length
+//! written in the payload may reserve (a crafted file cannot make it abort), and re-validates
+//! the data set; each failure is a distinct [`DataError`] naming the file.
 
 use std::fs;
 use std::io::Write;
@@ -45,6 +46,35 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     h
+}
+
+/// Decodes a bincode payload (standard configuration, serde) with a bound on the memory the
+/// decoder may reserve for what the payload announces.
+///
+/// bincode reserves a string's bytes before reading them, so an unchecked length written into a
+/// crafted file (one whose checksum was recomputed) would make it ask for terabytes and abort
+/// the process. Its limit counts the in-memory size of everything decoded; a valid payload
+/// decodes to at most 8 bytes per byte it holds (a one-byte varint becomes a `u64`), so a limit
+/// of 8 × its length refuses nothing valid. The limit is a type parameter of bincode's
+/// configuration, so it is taken from a ladder of powers of four: whatever a crafted length
+/// announces, at most 32 × the payload's size is reserved (as untouched virtual memory, freed
+/// when the read fails).
+fn decode_bounded<T: serde::de::DeserializeOwned>(
+    payload: &[u8],
+) -> std::result::Result<(T, usize), bincode::error::DecodeError> {
+    let need = payload.len().saturating_mul(8);
+    macro_rules! ladder {
+        ($($k:literal)*) => {
+            $(
+                if need <= 1usize << $k {
+                    let config = bincode::config::standard().with_limit::<{ 1usize << $k }>();
+                    return bincode::serde::decode_from_slice(payload, config);
+                }
+            )*
+        };
+    }
+    ladder!(12 14 16 18 20 22 24 26 28 30 32 34 36 38 40 42 44 46 48 50 52 54 56 58 60 62);
+    Err(bincode::error::DecodeError::LimitExceeded)
 }
 
 #[derive(Serialize)]
@@ -230,13 +260,11 @@ impl Dataset {
             });
         }
         let (wire, used): (WireOwned, usize) =
-            bincode::serde::decode_from_slice(payload, bincode::config::standard()).map_err(
-                |e| DataError::Codec {
-                    path: p(),
-                    action: "decode",
-                    message: e.to_string(),
-                },
-            )?;
+            decode_bounded(payload).map_err(|e| DataError::Codec {
+                path: p(),
+                action: "decode",
+                message: e.to_string(),
+            })?;
         if used != payload.len() {
             return Err(DataError::TrailingBytes {
                 path: p(),
@@ -503,6 +531,50 @@ mod tests {
             Dataset::from_bytes(b"\x93NUMPY\x01\x00 just some other file", path),
             Err(DataError::BadMagic { .. })
         ));
+    }
+
+    /// Replaces the one-byte length before the first `needle` in the payload with `len` as
+    /// bincode's 9-byte varint, and re-seals the header (length and checksum).
+    fn with_string_length(bytes: &[u8], needle: &[u8], len: u64) -> Vec<u8> {
+        let payload = &bytes[HEADER_LEN..];
+        let at = payload
+            .windows(needle.len() + 1)
+            .position(|w| w[0] as usize == needle.len() && &w[1..] == needle)
+            .expect("the needle is a length-prefixed string of the payload");
+        let mut crafted = payload[..at].to_vec();
+        crafted.push(0xfd);
+        crafted.extend_from_slice(&len.to_le_bytes());
+        crafted.extend_from_slice(&payload[at + 1..]);
+        let mut out = bytes[..HEADER_LEN].to_vec();
+        out[60..68].copy_from_slice(&(crafted.len() as u64).to_le_bytes());
+        out[68..76].copy_from_slice(&fnv1a64(&crafted).to_le_bytes());
+        out.extend_from_slice(&crafted);
+        out
+    }
+
+    #[test]
+    fn a_crafted_string_length_is_refused_without_reserving_it() {
+        let ds = sample_set();
+        let bytes = ds.to_bytes().unwrap();
+        // Sanity: with its own length the crafted file is the original one.
+        assert_eq!(
+            Dataset::from_bytes(&with_string_length(&bytes, b"velocity", 8), Path::new("x"))
+                .unwrap(),
+            ds
+        );
+        // A terabyte announced for a quantity's name, and one for a motion's name: without the
+        // decoder's limit bincode would ask the allocator for it and abort the process.
+        for needle in [&b"velocity"[..], b"sine"] {
+            for len in [1u64 << 40, u64::MAX >> 1, 10_000] {
+                let crafted = with_string_length(&bytes, needle, len);
+                match Dataset::from_bytes(&crafted, Path::new("crafted.smg")) {
+                    Err(e @ DataError::Codec { .. }) => {
+                        assert!(e.to_string().contains("crafted.smg"), "{e}")
+                    }
+                    other => panic!("{len}: {other:?}"),
+                }
+            }
+        }
     }
 
     #[test]

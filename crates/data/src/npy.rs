@@ -134,12 +134,68 @@ fn npy_err(path: &Path, message: impl Into<String>) -> DataError {
     }
 }
 
+/// The `shape` tuple of a `.npy` header, read without interpreting anything else (`None` if the
+/// bytes are not a `.npy` file or the shape is not a tuple or list of plain integers; the full
+/// parser reports those).
+fn header_shape(bytes: &[u8]) -> Option<Vec<u64>> {
+    let rest = bytes.strip_prefix(b"\x93NUMPY")?;
+    let (&major, rest) = rest.split_first()?;
+    let rest = rest.get(1..)?; // minor version
+    let (len, rest) = if major == 1 {
+        let (l, rest) = rest.split_at_checked(2)?;
+        (u16::from_le_bytes([l[0], l[1]]) as usize, rest)
+    } else {
+        let (l, rest) = rest.split_at_checked(4)?;
+        (u32::from_le_bytes([l[0], l[1], l[2], l[3]]) as usize, rest)
+    };
+    let header = rest.get(..len)?;
+    let key = [&b"'shape'"[..], b"\"shape\""].iter().find_map(|k| {
+        header
+            .windows(k.len())
+            .position(|w| w == *k)
+            .map(|at| at + k.len())
+    })?;
+    let mut it = header[key..].iter().skip_while(|b| b.is_ascii_whitespace());
+    if it.next() != Some(&b':') {
+        return None;
+    }
+    let mut it = it.skip_while(|b| b.is_ascii_whitespace());
+    let close = match it.next()? {
+        b'(' => b')',
+        b'[' => b']',
+        _ => return None,
+    };
+    let inner: Vec<u8> = it.take_while(|&&b| b != close).copied().collect();
+    let inner = std::str::from_utf8(&inner).ok()?;
+    inner
+        .split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(|t| t.strip_suffix('L').unwrap_or(t).parse::<u64>().ok())
+        .collect()
+}
+
 fn read_array(path: &Path, allow_int: bool) -> Result<Array> {
     let bytes = fs::read(path).map_err(|cause| DataError::Io {
         action: "reading",
         path: path.to_path_buf(),
         cause,
     })?;
+    if let Some(shape) = header_shape(&bytes) {
+        // npyz multiplies the dimensions unchecked (a panic in debug builds, a wrapped count in
+        // release builds); refuse such a shape before it gets there.
+        let nonzero = shape.iter().filter(|&&d| d != 0);
+        if nonzero
+            .clone()
+            .try_fold(1u64, |acc, &d| acc.checked_mul(d))
+            .is_none()
+        {
+            return Err(npy_err(
+                path,
+                format!("shape {shape:?} has more elements than a 64-bit count can hold"),
+            ));
+        }
+    }
     let file = npyz::NpyFile::new(&bytes[..])
         .map_err(|e| npy_err(path, format!("not a valid .npy file: {e}")))?;
     let shape = file.shape().to_vec();
@@ -751,6 +807,72 @@ mod tests {
         assert!(matches!(
             import_npy(dir.path(), "nope", "", &actions),
             Err(DataError::Io { .. })
+        ));
+    }
+
+    /// A `.npy` file (format 1.0) with the given header dictionary and `data` after it.
+    fn raw_npy(dict: &str, data: &[u8]) -> Vec<u8> {
+        let mut h = dict.to_string();
+        while !(10 + h.len() + 1).is_multiple_of(64) {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        b.extend_from_slice(h.as_bytes());
+        b.extend_from_slice(data);
+        b
+    }
+
+    #[test]
+    fn header_shapes_are_read_and_overflowing_ones_refused() {
+        let d =
+            |shape: &str| format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
+        assert_eq!(
+            header_shape(&raw_npy(&d("(2, 4, 3)"), &[])),
+            Some(vec![2, 4, 3])
+        );
+        assert_eq!(header_shape(&raw_npy(&d("(5,)"), &[])), Some(vec![5]));
+        assert_eq!(header_shape(&raw_npy(&d("()"), &[])), Some(vec![]));
+        assert_eq!(
+            header_shape(&raw_npy(&d("[7 , 2L]"), &[])),
+            Some(vec![7, 2])
+        );
+        let quoted = "{\"shape\" :(3, 1), \"descr\": \"<f4\", \"fortran_order\": False}";
+        assert_eq!(header_shape(&raw_npy(quoted, &[])), Some(vec![3, 1]));
+        assert_eq!(header_shape(&raw_npy(&d("'x'"), &[])), None);
+        assert_eq!(header_shape(b"\x93NUMPY\x01"), None);
+        assert_eq!(header_shape(b"not npy"), None);
+        // A file our own writer made reads back its shape.
+        let dir = tempfile::tempdir().unwrap();
+        let ok = dir.path().join("ok.npy");
+        write_float(&ok, [2, 1, 1, 3], NpyFloat::F64, &[0.0; 6]).unwrap();
+        assert_eq!(
+            header_shape(&fs::read(&ok).unwrap()),
+            Some(vec![2, 1, 1, 3])
+        );
+        // Shapes whose element count overflows 64 bits (also through a zero dimension, which
+        // npyz's strides still multiply past): an error naming the file, never a panic.
+        for shape in [
+            "(4294967296, 4294967296, 16)",
+            "(0, 4294967296, 4294967296)",
+        ] {
+            let path = dir.path().join("huge.npy");
+            fs::write(&path, raw_npy(&d(shape), &[0u8; 64])).unwrap();
+            match read_array(&path, false) {
+                Err(e @ DataError::Npy { .. }) => {
+                    let msg = e.to_string();
+                    assert!(msg.contains("huge.npy") && msg.contains("64-bit"), "{msg}");
+                }
+                other => panic!("{shape}: {:?}", other.map(|a| a.shape)),
+            }
+        }
+        // A large but representable shape the data does not fill: the length check reports it.
+        let path = dir.path().join("short.npy");
+        fs::write(&path, raw_npy(&d("(1048576, 1048576)"), &[0u8; 64])).unwrap();
+        assert!(matches!(
+            read_array(&path, false),
+            Err(DataError::Npy { .. })
         ));
     }
 

@@ -284,6 +284,34 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
     result
 }
 
+/// Decodes a bincode payload (standard configuration, serde) with a bound on the memory the
+/// decoder may reserve for what the payload announces.
+///
+/// bincode reserves a string's bytes before reading them, so an unchecked length in a crafted
+/// file (one whose checksum was recomputed) would make it ask for terabytes and abort the
+/// process. Its limit counts the in-memory size of everything decoded; a valid payload decodes
+/// to at most 8 bytes per byte it holds (a one-byte varint becomes a `u64`), so 8 × its length
+/// refuses nothing valid. The limit is a type parameter of bincode's configuration, hence the
+/// ladder of powers of four: at most 32 × the payload's size is ever reserved (untouched
+/// virtual memory, freed when the read fails). (smg-data's `.smg` reader has the same guard.)
+fn decode_bounded<T: serde::de::DeserializeOwned>(
+    payload: &[u8],
+) -> Result<(T, usize), bincode::error::DecodeError> {
+    let need = payload.len().saturating_mul(8);
+    macro_rules! ladder {
+        ($($k:literal)*) => {
+            $(
+                if need <= 1usize << $k {
+                    let config = bincode::config::standard().with_limit::<{ 1usize << $k }>();
+                    return bincode::serde::decode_from_slice(payload, config);
+                }
+            )*
+        };
+    }
+    ladder!(12 14 16 18 20 22 24 26 28 30 32 34 36 38 40 42 44 46 48 50 52 54 56 58 60 62);
+    Err(bincode::error::DecodeError::LimitExceeded)
+}
+
 impl Checkpoint {
     /// Encodes the checkpoint with its header.
     pub fn to_bytes(&self, arch_hash: u64, path: &Path) -> Result<Vec<u8>, NnError> {
@@ -383,13 +411,10 @@ impl Checkpoint {
             message: e.to_string(),
         };
         let (ckpt, used): (Checkpoint, usize) = if version == 1 {
-            let (v1, used): (CheckpointV1, usize) =
-                bincode::serde::decode_from_slice(payload, bincode::config::standard())
-                    .map_err(codec)?;
+            let (v1, used): (CheckpointV1, usize) = decode_bounded(payload).map_err(codec)?;
             (v1.into(), used)
         } else {
-            bincode::serde::decode_from_slice(payload, bincode::config::standard())
-                .map_err(codec)?
+            decode_bounded(payload).map_err(codec)?
         };
         if used != payload.len() {
             return Err(NnError::Codec {
@@ -413,6 +438,64 @@ impl Checkpoint {
             tensors: snapshot(store),
             optimizer,
             train: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Checkpoint {
+        Checkpoint {
+            epoch: 3,
+            tensors: vec![NamedTensor {
+                name: "encoder.fc1.weight".into(),
+                kind: Kind::Param,
+                rows: 2,
+                cols: 3,
+                data: vec![0.5, -1.0, 2.0, 0.25, 3.5, -0.75],
+            }],
+            optimizer: None,
+            train: None,
+        }
+    }
+
+    #[test]
+    fn a_crafted_name_length_is_refused_without_reserving_it() {
+        let (path, arch) = (Path::new("crafted.ckpt"), 7);
+        let ckpt = sample();
+        let bytes = ckpt.to_bytes(arch, path).unwrap();
+        let name = b"encoder.fc1.weight";
+        let payload = &bytes[HEADER_LEN..];
+        let at = payload
+            .windows(name.len() + 1)
+            .position(|w| w[0] as usize == name.len() && &w[1..] == name)
+            .unwrap();
+        let craft = |len: u64| {
+            let mut p = payload[..at].to_vec();
+            p.push(0xfd);
+            p.extend_from_slice(&len.to_le_bytes());
+            p.extend_from_slice(&payload[at + 1..]);
+            let mut out = bytes[..HEADER_LEN].to_vec();
+            out[20..28].copy_from_slice(&(p.len() as u64).to_le_bytes());
+            out[28..36].copy_from_slice(&Fnv::hash(&p).to_le_bytes());
+            out.extend_from_slice(&p);
+            out
+        };
+        // With the name's own length the crafted file is the original checkpoint.
+        assert_eq!(
+            Checkpoint::from_bytes(&craft(name.len() as u64), arch, path).unwrap(),
+            ckpt
+        );
+        // Without the decoder's limit a terabyte-long name would abort the process.
+        for len in [1u64 << 40, u64::MAX >> 1, 5_000] {
+            match Checkpoint::from_bytes(&craft(len), arch, path) {
+                Err(e @ NnError::Codec { .. }) => {
+                    assert!(e.to_string().contains("crafted.ckpt"), "{e}")
+                }
+                other => panic!("{len}: {other:?}"),
+            }
         }
     }
 }
