@@ -964,7 +964,7 @@ mod tests {
         let state = smg_nn::TrainState {
             epochs_done: 9,
             train_losses: vec![1.0; 9],
-            valid_losses: vec![1.0; 9],
+            valid_losses: vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.25, 1.0, 1.0],
             best_valid: 0.25,
             best_epoch: Some(6),
             bad_epochs: 2,
@@ -992,8 +992,12 @@ mod tests {
             ),
             "{line}"
         );
+        let mut twelve = state.valid_losses.clone();
+        twelve.extend([1.0; 3]);
         save(smg_nn::TrainState {
             epochs_done: 12,
+            train_losses: vec![1.0; 12],
+            valid_losses: twelve,
             bad_epochs: 5,
             stopped: true,
             ..state.clone()

@@ -196,6 +196,65 @@ pub struct TrainState {
     pub seconds: f64,
 }
 
+impl TrainState {
+    /// Checks the invariants the training loop keeps: one training and one validation loss per
+    /// completed epoch, the best epoch among them with its loss, the epochs since it counted,
+    /// and a finite, non-negative time. Returns the first field that disagrees.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let n = self.epochs_done;
+        for (field, len) in [
+            ("train_losses", self.train_losses.len()),
+            ("valid_losses", self.valid_losses.len()),
+        ] {
+            if len != n {
+                return Err((field, format!("{len} losses for {n} completed epochs")));
+            }
+        }
+        let since_best = match self.best_epoch {
+            Some(b) if b >= n => {
+                return Err(("best_epoch", format!("{b}, but only {n} epochs are done")));
+            }
+            Some(b) => {
+                if self.best_valid.to_bits() != self.valid_losses[b].to_bits() {
+                    return Err((
+                        "best_valid",
+                        format!(
+                            "{:e}, but epoch {b}'s validation loss is {:e}",
+                            self.best_valid, self.valid_losses[b]
+                        ),
+                    ));
+                }
+                n - 1 - b
+            }
+            None => {
+                if self.best_valid != f64::INFINITY {
+                    return Err((
+                        "best_valid",
+                        format!("{:e} without a best epoch (expected inf)", self.best_valid),
+                    ));
+                }
+                n
+            }
+        };
+        if self.bad_epochs != since_best {
+            return Err((
+                "bad_epochs",
+                format!(
+                    "{}, but {since_best} epochs followed the best one",
+                    self.bad_epochs
+                ),
+            ));
+        }
+        if !(self.seconds.is_finite() && self.seconds >= 0.0) {
+            return Err((
+                "seconds",
+                format!("{} (expected a finite time ≥ 0)", self.seconds),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// [`TrainState`] as format version 1 encoded it (no `seconds`).
 #[derive(Deserialize)]
 struct TrainStateV1 {
@@ -422,6 +481,23 @@ impl Checkpoint {
                 message: format!("payload decoded from {used} of {} bytes", payload.len()),
             });
         }
+        if let Some(t) = &ckpt.train {
+            let bad = |(field, message)| NnError::TrainState {
+                path: p(),
+                field,
+                message,
+            };
+            t.check().map_err(bad)?;
+            if ckpt.epoch != t.epochs_done {
+                return Err(bad((
+                    "epochs_done",
+                    format!(
+                        "{}, but the checkpoint is of epoch {}",
+                        t.epochs_done, ckpt.epoch
+                    ),
+                )));
+            }
+        }
         Ok(ckpt)
     }
 
@@ -459,6 +535,129 @@ mod tests {
             optimizer: None,
             train: None,
         }
+    }
+
+    #[test]
+    fn train_state_invariants_are_checked() {
+        let ok = TrainState {
+            epochs_done: 4,
+            train_losses: vec![3.0, 2.0, 1.5, 1.4],
+            valid_losses: vec![2.0, 1.0, 1.2, 1.1],
+            best_valid: 1.0,
+            best_epoch: Some(1),
+            bad_epochs: 2,
+            stopped: false,
+            best: Vec::new(),
+            seconds: 12.5,
+        };
+        assert_eq!(ok.check(), Ok(()));
+        let none = TrainState {
+            valid_losses: vec![f64::NAN; 4],
+            best_valid: f64::INFINITY,
+            best_epoch: None,
+            bad_epochs: 4,
+            ..ok.clone()
+        };
+        assert_eq!(none.check(), Ok(()));
+        let field = |t: TrainState| t.check().unwrap_err().0;
+        let mut short = ok.clone();
+        short.train_losses.pop();
+        assert_eq!(field(short), "train_losses");
+        let mut long = ok.clone();
+        long.valid_losses.push(0.5);
+        assert_eq!(field(long), "valid_losses");
+        let cases = [
+            (
+                TrainState {
+                    best_epoch: Some(4),
+                    ..ok.clone()
+                },
+                "best_epoch",
+            ),
+            (
+                TrainState {
+                    best_valid: 1.1,
+                    ..ok.clone()
+                },
+                "best_valid",
+            ),
+            (
+                TrainState {
+                    best_epoch: None,
+                    bad_epochs: 4,
+                    ..ok.clone()
+                },
+                "best_valid",
+            ),
+            (
+                TrainState {
+                    bad_epochs: 1,
+                    ..ok.clone()
+                },
+                "bad_epochs",
+            ),
+            (
+                TrainState {
+                    seconds: -1.0,
+                    ..ok.clone()
+                },
+                "seconds",
+            ),
+            (
+                TrainState {
+                    seconds: f64::NAN,
+                    ..ok.clone()
+                },
+                "seconds",
+            ),
+        ];
+        for (t, expected) in cases {
+            assert_eq!(field(t), expected);
+        }
+        // From a file: the error names it and the field, and the checkpoint's epoch must agree.
+        let path = Path::new("state.ckpt");
+        let ck = Checkpoint {
+            epoch: 4,
+            tensors: Vec::new(),
+            optimizer: None,
+            train: Some(TrainState {
+                bad_epochs: 0,
+                ..ok.clone()
+            }),
+        };
+        let e = Checkpoint::from_bytes(&ck.to_bytes(1, path).unwrap(), 1, path).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                NnError::TrainState {
+                    field: "bad_epochs",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("state.ckpt"), "{e}");
+        let ck = Checkpoint {
+            epoch: 3,
+            train: Some(ok.clone()),
+            ..ck
+        };
+        let e = Checkpoint::from_bytes(&ck.to_bytes(1, path).unwrap(), 1, path).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                NnError::TrainState {
+                    field: "epochs_done",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let ck = Checkpoint { epoch: 4, ..ck };
+        assert_eq!(
+            Checkpoint::from_bytes(&ck.to_bytes(1, path).unwrap(), 1, path).unwrap(),
+            ck
+        );
     }
 
     #[test]

@@ -78,6 +78,17 @@ pub enum NnError {
         /// Decoder message.
         message: String,
     },
+    /// The training-loop state of a checkpoint contradicts itself (a damaged or hand-made
+    /// file: the loop never writes such a state).
+    #[error("{path}: training state: {field}: {message}")]
+    TrainState {
+        /// The file.
+        path: PathBuf,
+        /// The field that disagrees.
+        field: &'static str,
+        /// What it holds and what was expected.
+        message: String,
+    },
     /// A stored tensor does not fit the model.
     #[error("{path}: parameter `{name}`: {message}")]
     ParamMismatch {

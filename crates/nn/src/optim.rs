@@ -68,13 +68,16 @@ impl Adam {
                 continue;
             }
             let i = id.index();
-            if self.m.len() <= i {
-                self.m.resize_with(i + 1, Vec::new);
-                self.v.resize_with(i + 1, Vec::new);
+            // The moments are checked together: they come from a checkpoint as two separate
+            // lists, which a damaged or hand-made file may give different lengths.
+            for s in [&mut self.m, &mut self.v] {
+                if s.len() <= i {
+                    s.resize_with(i + 1, Vec::new);
+                }
             }
             let p = store.value_mut(id);
             let (r, c) = (p.nrows(), p.ncols());
-            if self.m[i].len() != r * c {
+            if self.m[i].len() != r * c || self.v[i].len() != r * c {
                 self.m[i] = vec![0.0; r * c];
                 self.v[i] = vec![0.0; r * c];
             }
@@ -255,5 +258,68 @@ pub(crate) fn copy_store(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) {
         for j in 0..s.ncols() {
             d.col_as_slice_mut(j).copy_from_slice(s.col_as_slice(j));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A store with one 2 × 3 parameter and a gradient for it.
+    fn problem() -> (ParamStore<f32>, Gradients<f32>) {
+        let mut store = ParamStore::<f32>::new();
+        let id = store
+            .add_param("w", Mat::from_fn(2, 3, |i, j| (i + 2 * j) as f32 * 0.1))
+            .unwrap();
+        let mut g = Gradients::new();
+        g.accumulate(
+            id,
+            &Mat::from_fn(2, 3, |i, j| 1.0 - (i * 3 + j) as f32 * 0.3),
+        );
+        (store, g)
+    }
+
+    #[test]
+    fn adam_state_of_mismatched_lengths_restarts_the_moments() {
+        // Moments as a damaged checkpoint could hold them: v missing, or m and v of different
+        // lengths. The step starts both from zero (as for a parameter seen the first time).
+        let reference = {
+            let (mut store, g) = problem();
+            let mut a = Adam::new(1e-2);
+            a.t = 4;
+            a.step(&mut store, &g);
+            store.value(ParamId(0)).clone()
+        };
+        for (m, v) in [
+            (vec![vec![0.5; 6]], vec![]),
+            (vec![], vec![vec![0.5; 6]]),
+            (vec![vec![0.5; 6]], vec![vec![0.5; 5]]),
+            (vec![vec![0.5; 2]], vec![vec![0.5; 6]]),
+        ] {
+            let (mut store, g) = problem();
+            let mut a = Adam::new(1e-2);
+            a.t = 4;
+            (a.m, a.v) = (m, v);
+            a.step(&mut store, &g);
+            assert_eq!(store.value(ParamId(0)), &reference);
+            assert_eq!((a.m[0].len(), a.v[0].len()), (6, 6));
+        }
+    }
+
+    #[test]
+    fn sgd_momentum_buffer_of_the_wrong_length_restarts() {
+        let reference = {
+            let (mut store, g) = problem();
+            let mut s = Sgd::new(0.1);
+            s.momentum = 0.9;
+            s.step(&mut store, &g);
+            store.value(ParamId(0)).clone()
+        };
+        let (mut store, g) = problem();
+        let mut s = Sgd::new(0.1);
+        s.momentum = 0.9;
+        s.buf = vec![vec![3.0; 4]];
+        s.step(&mut store, &g);
+        assert_eq!(store.value(ParamId(0)), &reference);
     }
 }

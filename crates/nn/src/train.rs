@@ -457,6 +457,9 @@ fn run<M: Task, S: Stepper<M>>(
             opt = o;
         }
         if let Some(t) = ck.train {
+            // The best model's tensors are restored when training ends; check now that they
+            // fit, rather than after the remaining epochs.
+            checkpoint::restore(&mut store.clone(), &t.best, path)?;
             resumed_from = Some(t.epochs_done);
             state = t;
         }

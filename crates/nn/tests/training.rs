@@ -574,3 +574,109 @@ fn training_time_accumulates_across_resumptions() {
         }
     );
 }
+
+/// One random change of `bytes` (flip, telling value, insert, delete, duplicate, or a 9-byte
+/// varint with a large value — bincode's form of a u64).
+fn mutate(bytes: &mut Vec<u8>, rng: &mut ChaCha8Rng) {
+    use rand::RngExt;
+    let at = rng.random_range(0..bytes.len());
+    match rng.random_range(0..6) {
+        0 => bytes[at] ^= 1 << rng.random_range(0..8),
+        1 => bytes[at] = [0x00, 0x01, 0x7f, 0x80, 0xfb, 0xfc, 0xfd, 0xff][rng.random_range(0..8)],
+        2 => {
+            for _ in 0..rng.random_range(1..9) {
+                bytes.insert(at, rng.random());
+            }
+        }
+        3 => {
+            let n = rng.random_range(1..9).min(bytes.len() - at);
+            bytes.drain(at..at + n);
+        }
+        4 => {
+            let n = rng.random_range(1..17).min(bytes.len() - at);
+            let copy = bytes[at..at + n].to_vec();
+            bytes.splice(at..at, copy);
+        }
+        _ => {
+            let v: u64 = match rng.random_range(0..3) {
+                0 => 1 << rng.random_range(20..63),
+                1 => u64::MAX - rng.random_range(0..4),
+                _ => rng.random(),
+            };
+            let mut w = vec![0xfd];
+            w.extend_from_slice(&v.to_le_bytes());
+            let end = (at + 1).min(bytes.len());
+            bytes.splice(at..end, w);
+        }
+    }
+}
+
+#[test]
+fn resuming_from_mutated_checkpoints_trains_or_fails_cleanly() {
+    use rand::RngExt;
+    use std::panic::{AssertUnwindSafe, catch_unwind};
+    const HEADER: usize = 36;
+    let dir = tmpdir("mutants");
+    let path = dir.path().join("ck.smgckpt");
+    let mut store = ParamStore::new();
+    let task = Regression::new(&mut store, 5);
+    let arch = architecture_hash("mutants", &store);
+    let mut cfg = config(5, Some(path.clone()));
+    cfg.patience = Some(3);
+    cfg.max_epochs_this_run = Some(3);
+    train(&task, &mut store, &cfg, arch).unwrap();
+    let original = std::fs::read(&path).unwrap();
+    // Where the training state starts in the payload: the length of the same checkpoint
+    // without it, less its `None` tag.
+    let ck = Checkpoint::from_bytes(&original, arch, &path).unwrap();
+    let without = Checkpoint { train: None, ..ck };
+    let state_at = without.to_bytes(arch, &path).unwrap().len() - HEADER - 1;
+    cfg.max_epochs_this_run = None;
+    let mut rng = ChaCha8Rng::seed_from_u64(0xc0ffee);
+    let (mut resumed, mut refused) = (0, 0);
+    for case in 0..3000 {
+        // Payloads re-sealed (length and checksum) so that the mutants reach the decoder, the
+        // restore and the training loop.
+        let mut payload = original[HEADER..].to_vec();
+        for _ in 0..rng.random_range(1..4) {
+            if rng.random_bool(0.5) {
+                // The training state's counters and losses (most of a payload is tensors).
+                let end = (state_at + 120).min(payload.len());
+                let mut part = payload[state_at..end].to_vec();
+                mutate(&mut part, &mut rng);
+                payload.splice(state_at..end, part);
+            } else {
+                mutate(&mut payload, &mut rng);
+            }
+        }
+        let mut file = original[..HEADER].to_vec();
+        file[20..28].copy_from_slice(&(payload.len() as u64).to_le_bytes());
+        file[28..36].copy_from_slice(&smg_nn::checkpoint::Fnv::hash(&payload).to_le_bytes());
+        file.extend_from_slice(&payload);
+        std::fs::write(&path, &file).unwrap();
+        let mut s = ParamStore::new();
+        let t = Regression::new(&mut s, 5);
+        match catch_unwind(AssertUnwindSafe(|| train(&t, &mut s, &cfg, arch))) {
+            Err(_) => panic!("case {case}: training resumed from a mutated checkpoint panicked"),
+            Ok(Ok(rep)) => {
+                // Whatever was resumed, the report is one its readers can index.
+                assert_eq!(rep.train_losses.len(), rep.epochs_done, "case {case}");
+                assert_eq!(rep.valid_losses.len(), rep.epochs_done, "case {case}");
+                if let Some(b) = rep.best_epoch {
+                    assert_eq!(rep.valid_losses[b], rep.best_valid, "case {case}");
+                }
+                resumed += 1;
+            }
+            // Damaged weights may make the loss overflow: the loop's own error for that.
+            Ok(Err(NnError::NonFiniteLoss { .. })) => resumed += 1,
+            Ok(Err(e)) => {
+                assert!(e.to_string().contains("ck.smgckpt"), "case {case}: {e}");
+                refused += 1;
+            }
+        }
+    }
+    assert!(
+        resumed > 0 && refused > 0,
+        "{resumed} resumed, {refused} refused"
+    );
+}
