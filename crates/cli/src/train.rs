@@ -418,13 +418,23 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     for (flag, path, ds) in [("--train", &a.train, &train), ("--valid", &a.valid, &valid)] {
         let frames = ds.dims().frames;
         if a.context.saturating_add(a.prediction_steps) > frames {
+            let fix = if a.prediction_steps < frames {
+                format!(
+                    "choose a smaller --context (at most {})",
+                    frames - a.prediction_steps
+                )
+            } else {
+                format!(
+                    "--prediction-steps alone needs more frames (at most {} leaves one context frame)",
+                    frames.saturating_sub(1)
+                )
+            };
             bail!(
                 "{flag} {}: samples of {frames} frames are shorter than --context {} + \
-                 --prediction-steps {}; choose a smaller --context (at most {})",
+                 --prediction-steps {}; {fix}",
                 path.display(),
                 a.context,
                 a.prediction_steps,
-                frames.saturating_sub(a.prediction_steps)
             );
         }
     }

@@ -225,6 +225,12 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
         e.contains("--context 50") && e.contains("at most 20"),
         "{e}"
     );
+    // With --prediction-steps alone too long, no --context can help: the message says so.
+    let e = err(&["--context", "10", "--prediction-steps", "30"]);
+    assert!(
+        e.contains("--prediction-steps alone") && e.contains("at most 29"),
+        "{e}"
+    );
     assert!(err(&["--context", "10", "--lr", "nan"]).contains("--lr NaN"));
     assert!(err(&["--context", "10", "--epochs", "0"]).contains("--epochs 0"));
     assert!(
