@@ -179,7 +179,25 @@ pub struct ModelDims {
     pub action_dims: usize,
 }
 
+/// Refuses any of `sizes` above [`smg_nn::MAX_DIM`], naming its field: the products that
+/// size a model's layers then cannot overflow.
+pub(crate) fn check_sizes(sizes: &[(&'static str, usize)]) -> Result<()> {
+    match sizes.iter().find(|(_, v)| *v > smg_nn::MAX_DIM) {
+        Some(&(field, v)) => Err(config(field, v, "at most 2^20 (smg_nn::MAX_DIM)")),
+        None => Ok(()),
+    }
+}
+
 impl ModelDims {
+    /// Checks each size against [`smg_nn::MAX_DIM`].
+    pub(crate) fn validate(&self) -> Result<()> {
+        check_sizes(&[
+            ("dims.nodes", self.nodes),
+            ("dims.state_dims", self.state_dims),
+            ("dims.action_dims", self.action_dims),
+        ])
+    }
+
     /// The dimensions of a data set.
     pub fn of(ds: &Dataset) -> Self {
         let d = ds.dims();

@@ -45,7 +45,10 @@ impl FlatInput {
         if self.state_frames == 0 {
             return Err(config("input.state_frames", 0, "at least 1"));
         }
-        Ok(())
+        crate::common::check_sizes(&[
+            ("input.state_frames", self.state_frames),
+            ("input.action_frames", self.action_frames),
+        ])
     }
     /// Action frames actually used (0 without actions).
     pub fn used_action_frames(&self, dims: ModelDims) -> usize {

@@ -90,6 +90,7 @@ impl LinearModel {
     /// A model with PyTorch-initialised weights for data of `dims` in `units`.
     pub fn new(config: &LinearConfig, dims: ModelDims, units: Units, seed: u64) -> Result<Self> {
         config.validate()?;
+        dims.validate()?;
         let mut store = ParamStore::new();
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed, &[0x11]));
         let sizes = [
@@ -362,6 +363,17 @@ impl NormalEquations {
         }
         let n_in = input.in_features(dims);
         let n_out = input.out_features(dims);
+        // The normal equations' (n_in + 1)² Gram matrix, per mask pattern, in f64.
+        if (n_in + 1)
+            .checked_mul(n_in + 1)
+            .is_none_or(|g| g > smg_nn::MAX_STORE_ELEMENTS / 2)
+        {
+            return Err(config(
+                "input features",
+                n_in,
+                "few enough for LINEAR's (features + 1)² normal equations to fit in 2^30 f64 values",
+            ));
+        }
         let (c, a) = (input.state_frames, input.used_action_frames(dims));
         let (nn, ds_) = (dims.nodes, dims.state_dims);
         // Per mask pattern: G, R, count (BTreeMap: a fixed summation order).

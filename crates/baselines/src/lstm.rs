@@ -100,6 +100,12 @@ impl LstmConfig {
         if self.burn_in == 0 {
             return Err(config("lstm.burn_in", 0, "at least 1"));
         }
+        crate::common::check_sizes(&[
+            ("lstm.hidden", self.hidden),
+            ("lstm.layers", self.layers),
+            ("lstm.joint_hidden", self.joint_hidden.unwrap_or(1)),
+            ("lstm.burn_in", self.burn_in),
+        ])?;
         if !(0.0..1.0).contains(&self.dropout) {
             return Err(config(
                 "lstm.dropout",
@@ -359,6 +365,7 @@ impl LstmModel {
     /// `config.train.seed`.
     pub fn new(config: &LstmConfig, dims: ModelDims, units: Units) -> Result<Self> {
         config.validate()?;
+        dims.validate()?;
         let mut store = ParamStore::new();
         let net = LstmNet::new(&mut store, config, dims, config.train.seed)?;
         Ok(Self {

@@ -43,11 +43,11 @@ impl Default for MlpConfig {
 impl MlpConfig {
     fn validate(&self) -> Result<()> {
         self.input.validate()?;
-        if self.hidden.contains(&0) {
+        if self.hidden.contains(&0) || self.hidden.iter().any(|&h| h > smg_nn::MAX_DIM) {
             return Err(config(
                 "mlp.hidden",
                 format!("{:?}", self.hidden),
-                "widths ≥ 1",
+                "widths from 1 to 2^20 (smg_nn::MAX_DIM)",
             ));
         }
         self.train.validate("mlp.train")
@@ -72,6 +72,7 @@ impl MlpModel {
     /// `config.train.seed`.
     pub fn new(config: &MlpConfig, dims: ModelDims, units: Units) -> Result<Self> {
         config.validate()?;
+        dims.validate()?;
         let mut store = ParamStore::new();
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(config.train.seed, &[0x22]));
         let mut sizes = vec![config.input.in_features(dims)];

@@ -126,6 +126,15 @@ impl NriConfig {
         if self.edge_types < 2 {
             return bad("edge_types", self.edge_types.to_string(), "at least 2");
         }
+        for (field, v) in [
+            ("edge_types", self.edge_types),
+            ("encoder_hidden", self.encoder_hidden),
+            ("decoder_hidden", self.decoder_hidden),
+        ] {
+            if v > smg_nn::MAX_DIM {
+                return bad(field, v.to_string(), "at most 2^20 (smg_nn::MAX_DIM)");
+            }
+        }
         if self.encoder_hidden == 0 || self.decoder_hidden == 0 {
             return bad(
                 "encoder_hidden/decoder_hidden",

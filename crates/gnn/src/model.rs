@@ -221,6 +221,16 @@ impl Nri {
                 expected: "at least one state dimension and one encoder frame",
             });
         }
+        if [dims.state_dims, dims.action_dims, dims.encoder_frames]
+            .iter()
+            .any(|&v| v > smg_nn::MAX_DIM)
+        {
+            return Err(GnnError::Config {
+                field: "dims",
+                value: format!("{dims:?}"),
+                expected: "sizes of at most 2^20 (smg_nn::MAX_DIM)",
+            });
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(config.init_seed);
         let mut store = ParamStore::new();
         let d = dims.node_input();

@@ -89,6 +89,23 @@ pub enum NnError {
         /// What it holds and what was expected.
         message: String,
     },
+    /// A model would hold more scalars than [`MAX_STORE_ELEMENTS`](crate::MAX_STORE_ELEMENTS)
+    /// (a mistyped width, a hand-edited model file): refused before anything is allocated.
+    #[error(
+        "parameter `{name}` ({rows} × {cols}) would bring the model to {total} scalars; at most {limit} are allowed"
+    )]
+    TooLarge {
+        /// The tensor that does not fit.
+        name: String,
+        /// Its rows.
+        rows: usize,
+        /// Its columns.
+        cols: usize,
+        /// Scalars of the model with it (saturating at `usize::MAX`).
+        total: usize,
+        /// [`MAX_STORE_ELEMENTS`](crate::MAX_STORE_ELEMENTS).
+        limit: usize,
+    },
     /// A stored tensor does not fit the model.
     #[error("{path}: parameter `{name}`: {message}")]
     ParamMismatch {

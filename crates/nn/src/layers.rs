@@ -37,6 +37,12 @@ impl Linear {
         init: Init,
         rng: &mut impl Rng,
     ) -> Result<Self, NnError> {
+        store.check_room(
+            &format!("{name}.weight"),
+            out_features,
+            in_features.saturating_add(usize::from(bias)),
+            1,
+        )?;
         let fan_in = in_features.max(1) as f64;
         let (w, b) = match init {
             Init::PyTorch => {
@@ -221,6 +227,7 @@ impl BatchNorm1d {
         name: &str,
         features: usize,
     ) -> Result<Self, NnError> {
+        store.check_room(name, features, 1, 4)?;
         let ones = || Mat::from_fn(features, 1, |_, _| T::ONE);
         let zeros = || Mat::from_fn(features, 1, |_, _| T::ZERO);
         Ok(Self {

@@ -65,7 +65,7 @@ pub use layers::{Activation, BatchNorm1d, Dropout, Linear, Mlp, MlpBlock};
 pub use optim::{Adam, Optimizer, Sgd, StepLr, clip_grad_norm};
 pub use rnn::{GruCell, Lstm, LstmState};
 pub use session::{Mode, Session};
-pub use store::{Kind, ParamStore};
+pub use store::{Kind, MAX_DIM, MAX_STORE_ELEMENTS, ParamStore};
 pub use train::{
     EpochEnd, OptimizerConfig, Task, TrainConfig, TrainReport, epoch_order, mix_seed, train,
     train_sharded,

@@ -16,7 +16,24 @@ fn rnn_param<T: Scalar>(
     bound: f64,
     rng: &mut impl Rng,
 ) -> Result<ParamId, NnError> {
+    store.check_room(name, rows, cols, 1)?;
     store.add_param(name, init::uniform(rows, cols, bound, rng))
+}
+
+/// `k · h`, or [`NnError::TooLarge`] for `name` if it overflows (the gate rows of a cell).
+fn gate_rows<T: Scalar>(
+    store: &ParamStore<T>,
+    name: &str,
+    k: usize,
+    h: usize,
+) -> Result<usize, NnError> {
+    match k.checked_mul(h) {
+        Some(r) => Ok(r),
+        // Not representable, hence far over the limit: let check_room say so.
+        None => store
+            .check_room(name, usize::MAX, 2, 1)
+            .map(|()| usize::MAX),
+    }
 }
 
 /// A GRU cell exactly as PyTorch's `nn.GRUCell` (gate order r, z, n):
@@ -56,25 +73,12 @@ impl GruCell {
         rng: &mut impl Rng,
     ) -> Result<Self, NnError> {
         let b = 1.0 / (hidden.max(1) as f64).sqrt();
+        let g3 = gate_rows(store, &format!("{name}.weight_ih"), 3, hidden)?;
         Ok(Self {
-            weight_ih: rnn_param(
-                store,
-                &format!("{name}.weight_ih"),
-                3 * hidden,
-                input,
-                b,
-                rng,
-            )?,
-            weight_hh: rnn_param(
-                store,
-                &format!("{name}.weight_hh"),
-                3 * hidden,
-                hidden,
-                b,
-                rng,
-            )?,
-            bias_ih: rnn_param(store, &format!("{name}.bias_ih"), 3 * hidden, 1, b, rng)?,
-            bias_hh: rnn_param(store, &format!("{name}.bias_hh"), 3 * hidden, 1, b, rng)?,
+            weight_ih: rnn_param(store, &format!("{name}.weight_ih"), g3, input, b, rng)?,
+            weight_hh: rnn_param(store, &format!("{name}.weight_hh"), g3, hidden, b, rng)?,
+            bias_ih: rnn_param(store, &format!("{name}.bias_ih"), g3, 1, b, rng)?,
+            bias_hh: rnn_param(store, &format!("{name}.bias_hh"), g3, 1, b, rng)?,
             input,
             hidden,
         })
@@ -163,42 +167,28 @@ impl Lstm {
             });
         }
         let b = 1.0 / (hidden.max(1) as f64).sqrt();
+        let g4 = gate_rows(store, &format!("{name}.weight_ih_l0"), 4, hidden)?;
+        // The whole stack's size first: a layer count from a damaged file must not reserve or
+        // build millions of layers before the limit is reached.
+        let per_layer = |n_in: usize| {
+            n_in.checked_add(hidden)
+                .and_then(|c| c.checked_add(2))
+                .and_then(|c| c.checked_mul(g4))
+        };
+        let stack = per_layer(input).and_then(|first| {
+            per_layer(hidden)?
+                .checked_mul(num_layers - 1)?
+                .checked_add(first)
+        });
+        store.check_room(name, stack.unwrap_or(usize::MAX), 1, 1)?;
         let mut layers = Vec::with_capacity(num_layers);
         for k in 0..num_layers {
             let n_in = if k == 0 { input } else { hidden };
             layers.push([
-                rnn_param(
-                    store,
-                    &format!("{name}.weight_ih_l{k}"),
-                    4 * hidden,
-                    n_in,
-                    b,
-                    rng,
-                )?,
-                rnn_param(
-                    store,
-                    &format!("{name}.weight_hh_l{k}"),
-                    4 * hidden,
-                    hidden,
-                    b,
-                    rng,
-                )?,
-                rnn_param(
-                    store,
-                    &format!("{name}.bias_ih_l{k}"),
-                    4 * hidden,
-                    1,
-                    b,
-                    rng,
-                )?,
-                rnn_param(
-                    store,
-                    &format!("{name}.bias_hh_l{k}"),
-                    4 * hidden,
-                    1,
-                    b,
-                    rng,
-                )?,
+                rnn_param(store, &format!("{name}.weight_ih_l{k}"), g4, n_in, b, rng)?,
+                rnn_param(store, &format!("{name}.weight_hh_l{k}"), g4, hidden, b, rng)?,
+                rnn_param(store, &format!("{name}.bias_ih_l{k}"), g4, 1, b, rng)?,
+                rnn_param(store, &format!("{name}.bias_hh_l{k}"), g4, 1, b, rng)?,
             ]);
         }
         Ok(Self {

@@ -17,6 +17,18 @@ pub enum Kind {
     Buffer,
 }
 
+/// The most scalars (parameters and buffers together) one [`ParamStore`] may hold: 2³¹, 8 GiB
+/// of `f32`. The layers check it with [`ParamStore::check_room`] before they allocate, so a
+/// configuration asking for more — a mistyped width, a hand-edited model file — is an error
+/// ([`NnError::TooLarge`]) instead of a failed allocation.
+pub const MAX_STORE_ELEMENTS: usize = 1 << 31;
+
+/// The largest size a model configuration may give one dimension — a width, a frame count, a
+/// node or feature count, a number of edge types or layers: 2²⁰. Model constructors refuse
+/// larger values, so the products of up to three of them that size their layers cannot
+/// overflow; [`MAX_STORE_ELEMENTS`] then bounds what the layers allocate.
+pub const MAX_DIM: usize = 1 << 20;
+
 /// Named tensors of a model. Names are stable (`encoder.mlp1.fc1.weight`), ids are dense and
 /// follow registration order, so the same construction code gives the same ids.
 #[derive(Clone, Debug, Default)]
@@ -48,6 +60,40 @@ impl<T: Scalar> ParamStore<T> {
         self.values.push(value);
         self.by_name.insert(name.to_string(), id);
         Ok(id)
+    }
+
+    /// Scalars held, parameters and buffers.
+    pub fn num_elements(&self) -> usize {
+        self.values.iter().map(|m| m.nrows() * m.ncols()).sum()
+    }
+
+    /// Checks, before allocating it, that a `rows × cols` tensor (or `count` of them, e.g. a
+    /// layer's weight and bias as one call per shape) keeps the store within
+    /// [`MAX_STORE_ELEMENTS`].
+    ///
+    /// # Errors
+    /// [`NnError::TooLarge`] naming `name`.
+    pub fn check_room(
+        &self,
+        name: &str,
+        rows: usize,
+        cols: usize,
+        count: usize,
+    ) -> Result<(), NnError> {
+        let total = rows
+            .checked_mul(cols)
+            .and_then(|n| n.checked_mul(count))
+            .and_then(|n| n.checked_add(self.num_elements()));
+        match total {
+            Some(t) if t <= MAX_STORE_ELEMENTS => Ok(()),
+            _ => Err(NnError::TooLarge {
+                name: name.to_string(),
+                rows,
+                cols,
+                total: total.unwrap_or(usize::MAX),
+                limit: MAX_STORE_ELEMENTS,
+            }),
+        }
     }
 
     /// Registers a trainable parameter.

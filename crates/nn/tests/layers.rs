@@ -513,3 +513,72 @@ fn gradcheck_params_reports_a_wrong_gradient() {
         .is_ok()
     );
 }
+
+#[test]
+fn layers_beyond_the_store_limit_are_refused_before_allocating() {
+    use smg_nn::{MAX_STORE_ELEMENTS, NnError};
+    let mut store = ParamStore::<f32>::new();
+    let mut r = rng(1);
+    // Within the limit: built. A second layer that would cross it: refused, nothing added.
+    Linear::new(
+        &mut store,
+        "ok",
+        1 << 10,
+        1 << 10,
+        true,
+        Init::PyTorch,
+        &mut r,
+    )
+    .unwrap();
+    let before = (store.len(), store.num_elements());
+    assert_eq!(before.1, (1 << 20) + (1 << 10));
+    let too_large = |e: NnError, name: &str| match e {
+        NnError::TooLarge { name: n, limit, .. } => {
+            assert!(n.starts_with(name), "{n}");
+            assert_eq!(limit, MAX_STORE_ELEMENTS);
+        }
+        other => panic!("{name}: {other:?}"),
+    };
+    let huge = 1usize << 40;
+    for (rows, cols) in [(huge, 3), (3, huge), (1 << 16, 1 << 16), (usize::MAX, 2)] {
+        let e =
+            Linear::new(&mut store, "big", cols, rows, true, Init::PyTorch, &mut r).unwrap_err();
+        too_large(e, "big.weight");
+    }
+    too_large(BatchNorm1d::new(&mut store, "bn", huge).unwrap_err(), "bn");
+    too_large(
+        GruCell::new(&mut store, "gru", 4, huge, &mut r).unwrap_err(),
+        "gru",
+    );
+    too_large(
+        GruCell::new(&mut store, "gru", 4, usize::MAX / 2, &mut r).unwrap_err(),
+        "gru",
+    );
+    too_large(
+        Lstm::new(&mut store, "lstm", 4, huge, 2, &mut r).unwrap_err(),
+        "lstm",
+    );
+    // Layers whose sizes are small but whose count is not: refused as a whole, at once.
+    too_large(
+        Lstm::new(&mut store, "lstm", 4, 8, 1 << 40, &mut r).unwrap_err(),
+        "lstm",
+    );
+    assert_eq!((store.len(), store.num_elements()), before);
+    // The message names the tensor, its shape and the limit.
+    let e = Linear::new(
+        &mut store,
+        "w",
+        1 << 20,
+        1 << 20,
+        false,
+        Init::PyTorch,
+        &mut r,
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("w.weight") && msg.contains("1048576 × 1048576"),
+        "{msg}"
+    );
+    assert!(msg.contains(&MAX_STORE_ELEMENTS.to_string()), "{msg}");
+}
