@@ -124,6 +124,10 @@ pub struct FamilySettings {
 /// Frames of every simulated sample.
 pub const FRAMES: usize = 100;
 
+/// The most seeds a run may ask for (the plan holds one cell per model and seed; the thesis
+/// uses 3).
+pub const MAX_SEEDS: usize = 1000;
+
 impl Profile {
     /// Parses a profile from TOML text; `path` is only used in messages.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
@@ -185,6 +189,24 @@ impl Profile {
             ));
         }
         pos("seeds", self.seeds)?;
+        if self.seeds > MAX_SEEDS {
+            // The plan holds a cell per model and seed: 2^40 seeds would fill the memory.
+            return Err(ExpError::config(
+                "seeds",
+                format!("at most {MAX_SEEDS}"),
+                self.seeds,
+            ));
+        }
+        if self.seed_base.checked_add(self.seeds as u64).is_none() {
+            return Err(ExpError::config(
+                "seed_base",
+                format!(
+                    "at most {} (seed_base + seeds must fit in 64 bits)",
+                    u64::MAX - self.seeds as u64
+                ),
+                self.seed_base,
+            ));
+        }
         pos("data.valid_every", self.data.valid_every)?;
         if self.data.valid_every == 1 {
             return Err(ExpError::config(
@@ -237,7 +259,7 @@ impl Profile {
             .chain([p.prediction_steps])
             .max()
             .unwrap_or(0);
-        if p.context + p.eval_horizon.max(max_ps) > FRAMES {
+        if p.context.saturating_add(p.eval_horizon.max(max_ps)) > FRAMES {
             return Err(ExpError::config(
                 "protocol",
                 format!("context + max(eval_horizon, prediction steps) ≤ {FRAMES} frames"),
@@ -245,7 +267,7 @@ impl Profile {
                     "context {} + {} = {}",
                     p.context,
                     p.eval_horizon.max(max_ps),
-                    p.context + p.eval_horizon.max(max_ps)
+                    p.context.saturating_add(p.eval_horizon.max(max_ps))
                 ),
             ));
         }
@@ -423,6 +445,33 @@ lr = 1e-3
                 "{e}"
             );
         }
+    }
+
+    #[test]
+    fn huge_seed_counts_and_frame_sums_are_refused() {
+        let base = tiny_toml();
+        let bad = |text: String, field: &str| {
+            let e = Profile::from_toml(&text, Path::new("t.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        };
+        assert!(
+            Profile::from_toml(&base.replace("seeds = 2", "seeds = 1000"), Path::new("t")).is_ok()
+        );
+        bad(base.replace("seeds = 2", "seeds = 1001"), "seeds");
+        bad(base.replace("seeds = 2", "seeds = 1099511627776"), "seeds");
+        // A profile built in code (TOML's integers stop at 2^63 − 1).
+        let mut p = Profile::from_toml(&base, Path::new("t.toml")).unwrap();
+        p.seed_base = u64::MAX - 1;
+        let e = p.validate().unwrap_err().to_string();
+        assert!(e.contains("seed_base"), "{e}");
+        // context + horizon beyond 64 bits: refused, not an overflow.
+        bad(
+            base.replace("context = 10", "context = 9223372036854775807")
+                .replace("encoder_frames = 10", "encoder_frames = 1"),
+            "protocol",
+        );
     }
 
     #[test]
