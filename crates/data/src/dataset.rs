@@ -60,11 +60,54 @@ impl Dims {
     }
     /// Checks that every buffer of this shape is addressable (its length, in 4-byte values,
     /// neither overflows nor exceeds `isize::MAX` bytes), so that the `*_len` products above
-    /// cannot wrap. Call it before allocating for a shape that came from a user or a file.
+    /// cannot wrap, and that a data set of this shape fits in the machine's memory at all
+    /// ([`memory::total_mib`](crate::memory::total_mib): RAM + swap, or the cgroup's limit; not
+    /// checked where unknown) — a failed allocation would abort the process. Call it before
+    /// allocating for a shape that came from a user or a file.
     ///
     /// # Errors
     /// [`DataError::InvalidArgument`] on field `dims`, with the shape.
     pub fn check_buffers(&self) -> Result<()> {
+        self.check_addressable()?;
+        let (need, have) = (self.bytes() / (1 << 20), crate::memory::total_mib());
+        if let Some(have) = have
+            && need > have
+        {
+            return Err(DataError::InvalidArgument {
+                field: "dims",
+                expected: format!(
+                    "a data set that fits in this machine's {have} MiB (RAM + swap, or the \
+                     cgroup's limit); this one needs {need} MiB"
+                ),
+                found: self.describe(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Bytes of a data set of this shape: `f32` state and actions, `u8` edges and a `bool`
+    /// mask per node. Saturates; call after [`Dims::check_addressable`].
+    fn bytes(&self) -> u64 {
+        let s = self.samples as u64;
+        let per_sample = [
+            4 * self.state_len_per_sample(),
+            4 * (self.frames as u64) * (self.action_dims as u64),
+            (self.nodes as u64) * (self.nodes as u64) + self.nodes as u64,
+        ];
+        per_sample
+            .iter()
+            .fold(0u64, |acc, &b| acc.saturating_add(b))
+            .saturating_mul(s)
+    }
+
+    fn state_len_per_sample(&self) -> u64 {
+        (self.frames as u64)
+            .saturating_mul(self.nodes as u64)
+            .saturating_mul(self.state_dims as u64)
+    }
+
+    /// The addressability part of [`Dims::check_buffers`].
+    fn check_addressable(&self) -> Result<()> {
         // At least one sample, so that the per-sample products are checked too.
         let samples = self.samples.max(1);
         let too_big = [
@@ -683,6 +726,38 @@ mod tests {
             Dataset::from_parts(p),
             Err(DataError::InvalidArgument { field: "dims", .. })
         ));
+    }
+
+    #[test]
+    fn shapes_beyond_the_machine_are_refused_before_allocating() {
+        let small = Dims {
+            samples: 300,
+            frames: 100,
+            nodes: 12,
+            state_dims: 3,
+            action_dims: 4,
+        };
+        assert!(small.check_buffers().is_ok());
+        assert_eq!(
+            small.bytes(),
+            300 * (100 * 12 * 3 * 4 + 100 * 4 * 4 + 144 + 12)
+        );
+        // Addressable (2^40 samples of 252 values) but 280 TB: no machine running this holds
+        // it. Without the check a simulator or generator would abort on the allocation.
+        let huge = Dims {
+            samples: 1 << 40,
+            ..small
+        };
+        assert!(huge.check_addressable().is_ok());
+        if let Some(have) = crate::memory::total_mib() {
+            match huge.check_buffers() {
+                Err(e @ DataError::InvalidArgument { field: "dims", .. }) => {
+                    let msg = e.to_string();
+                    assert!(msg.contains(&format!("{have} MiB")), "{msg}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
     }
 
     #[test]

@@ -63,6 +63,7 @@
 
 pub mod dataset;
 pub mod error;
+pub mod memory;
 pub mod model;
 pub mod native;
 pub mod normalise;

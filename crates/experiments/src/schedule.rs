@@ -109,45 +109,10 @@ pub fn workers(jobs: Option<NonZeroUsize>) -> usize {
     workers_here(jobs).count
 }
 
-/// Memory available to new work, MiB: `MemAvailable` of `/proc/meminfo` (Linux), or less if
-/// the process' cgroup (v2: `memory.max − memory.current`; v1: `memory.limit_in_bytes −
-/// memory.usage_in_bytes`) leaves less — inside a container `/proc/meminfo` shows the host's
-/// memory. `None` where neither can be read.
+/// Memory available to new work, MiB: [`smg_data::memory::available_mib`] (`MemAvailable`, or
+/// the cgroup's headroom if less). `None` where neither can be read.
 pub fn available_memory_mib() -> Option<u64> {
-    let host = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|t| mem_available_mib(&t));
-    let read = |p: &str| std::fs::read_to_string(p).ok();
-    let cgroup = cgroup_headroom_mib(
-        read("/sys/fs/cgroup/memory.max")
-            .or_else(|| read("/sys/fs/cgroup/memory/memory.limit_in_bytes")),
-        read("/sys/fs/cgroup/memory.current")
-            .or_else(|| read("/sys/fs/cgroup/memory/memory.usage_in_bytes")),
-    );
-    match (host, cgroup) {
-        (Some(h), Some(c)) => Some(h.min(c)),
-        (h, c) => h.or(c),
-    }
-}
-
-/// A cgroup's memory headroom, MiB, from its limit and usage files (bytes; a limit of `max`,
-/// or one too large to be a real limit, means none).
-fn cgroup_headroom_mib(limit: Option<String>, usage: Option<String>) -> Option<u64> {
-    let limit: u64 = limit?.trim().parse().ok()?;
-    // cgroup v1 reports "no limit" as a huge number (about 2^63 rounded to pages).
-    if limit >= 1 << 60 {
-        return None;
-    }
-    let usage: u64 = usage.and_then(|u| u.trim().parse().ok()).unwrap_or(0);
-    Some(limit.saturating_sub(usage) / (1024 * 1024))
-}
-
-/// `MemAvailable` (kB in the file) of a `/proc/meminfo` text, in MiB.
-fn mem_available_mib(meminfo: &str) -> Option<u64> {
-    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let mut parts = line.split_whitespace().skip(1);
-    let kb: u64 = parts.next()?.parse().ok()?;
-    (parts.next() == Some("kB")).then_some(kb / 1024)
+    smg_data::memory::available_mib()
 }
 
 /// Calls `f` exactly once on every element of `items`, on `workers` threads (the calling
@@ -356,45 +321,6 @@ mod tests {
             "{p:?}"
         );
         assert_eq!(plan(4, 2, None).note, None);
-    }
-
-    #[test]
-    fn a_cgroup_limit_lowers_the_available_memory() {
-        let s = |t: &str| Some(t.to_string());
-        // 8 GiB limit, 3 GiB used: 5 GiB of headroom.
-        assert_eq!(
-            cgroup_headroom_mib(s("8589934592\n"), s("3221225472\n")),
-            Some(5120)
-        );
-        assert_eq!(
-            cgroup_headroom_mib(s("max\n"), s("1024\n")),
-            None,
-            "v2: no limit"
-        );
-        assert_eq!(
-            cgroup_headroom_mib(s("9223372036854771712\n"), s("1024\n")),
-            None,
-            "v1: no limit"
-        );
-        assert_eq!(
-            cgroup_headroom_mib(s("1048576"), s("4194304")),
-            Some(0),
-            "over the limit"
-        );
-        assert_eq!(cgroup_headroom_mib(None, s("1")), None);
-    }
-
-    #[test]
-    fn mem_available_is_read_in_mib() {
-        let text = "MemTotal:       24576000 kB\nMemFree:  100 kB\nMemAvailable:   20971520 kB\n";
-        assert_eq!(mem_available_mib(text), Some(20480));
-        assert_eq!(mem_available_mib("MemTotal: 1 kB\n"), None);
-        assert_eq!(mem_available_mib("MemAvailable: lots\n"), None);
-        assert_eq!(
-            mem_available_mib("MemAvailable: 2048 MB\n"),
-            None,
-            "unknown unit"
-        );
     }
 
     #[test]

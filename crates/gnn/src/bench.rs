@@ -162,6 +162,9 @@ fn random_input(
     )
 }
 
+/// The most timed steps [`train_step`] runs.
+pub const MAX_STEPS: usize = 1_000_000;
+
 /// Times `steps` full training steps (forward, backward, gradient combination, Adam) of an
 /// unsupervised NRI model on random data, with the batch split into `shards` parallel shards.
 pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
@@ -175,6 +178,45 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
             value: format!("{b:?}"),
             expected: "dec_frames > context, at least one step, batch ≥ 1, nodes ≥ 2",
         });
+    }
+    if b.steps > MAX_STEPS {
+        return Err(GnnError::Config {
+            field: "bench.steps",
+            value: b.steps.to_string(),
+            expected: "at most 1,000,000 timed steps",
+        });
+    }
+    // The random batch, then the step's largest activation (one H × edges matrix per shard
+    // and type): both must fit in the machine before anything is allocated.
+    smg_data::Dims {
+        samples: b.batch,
+        frames: b.enc_frames.saturating_add(b.dec_frames),
+        nodes: b.nodes,
+        state_dims: b.state_dims,
+        action_dims: b.action_dims,
+    }
+    .check_buffers()
+    .map_err(|e| GnnError::Data(format!("bench: {e}")))?;
+    let activation_mib = [
+        b.batch,
+        b.nodes,
+        b.nodes - 1,
+        b.enc_hidden.max(b.dec_hidden),
+        4,
+    ]
+    .iter()
+    .try_fold(1u64, |acc, &x| acc.checked_mul(x as u64))
+    .map_or(u64::MAX, |bytes| bytes >> 20);
+    if let Some(have) = smg_data::memory::total_mib()
+        && activation_mib > have
+    {
+        return Err(GnnError::Data(format!(
+            "bench: one edge activation of batch {} × {} edges × width {} needs {activation_mib} \
+             MiB, more than this machine's {have} MiB",
+            b.batch,
+            b.nodes * (b.nodes - 1),
+            b.enc_hidden.max(b.dec_hidden)
+        )));
     }
     let horizon = b.dec_frames - context;
     let cfg = NriConfig {
