@@ -545,6 +545,21 @@ impl HandRun {
         }
         // at least the suite's 4 finger slots, so 3-finger hands are zero-padded as in Testset 3
         let width = self.slots.len().max(MAX_FINGERS);
+        // The whole set must fit before the first of `samples` simulations starts.
+        let dims = Dims {
+            samples: self.samples,
+            frames: self.suite.timing.frames,
+            nodes: width * POINTS_PER_FINGER,
+            state_dims: 3,
+            action_dims: width,
+        };
+        dims.check_buffers().map_err(|e| {
+            invalid(
+                "samples",
+                "a data set that fits in memory",
+                format!("{} ({e})", self.samples),
+            )
+        })?;
         let done = std::sync::atomic::AtomicUsize::new(0);
         let outs = (0..self.samples as u64)
             .into_par_iter()

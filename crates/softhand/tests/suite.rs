@@ -266,4 +266,11 @@ fn custom_hand_run() {
     assert!(bad.generate(&|_| {}).is_err());
     let bad: HandRun = serde_json::from_str(r#"{"poisson": 0.5}"#).unwrap();
     assert!(bad.generate(&|_| {}).is_err());
+    // A sample count whose set no machine holds is refused before the first simulation
+    // (it used to simulate for ever, then abort on the allocation).
+    if smg_data::memory::total_mib().is_some() {
+        let huge: HandRun = serde_json::from_str(r#"{"samples": 1099511627776}"#).unwrap();
+        let e = huge.generate(&|_| {}).unwrap_err().to_string();
+        assert!(e.contains("samples") && e.contains("MiB"), "{e}");
+    }
 }
