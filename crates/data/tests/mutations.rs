@@ -15,6 +15,10 @@ use std::path::Path;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use smg_data::native::{HEADER_LEN, fnv1a64};
+
+#[path = "common/mutate.rs"]
+mod mutate;
+use mutate::mutate;
 use smg_data::{
     Dataset, NpyExport, NpyImport, SampleMeta, SpringsConfig, SpringsSplit, VelMeaning, export_npy,
     generate_springs, import_npy,
@@ -38,46 +42,6 @@ fn sample_set() -> Dataset {
     ds.set_meta(meta).unwrap();
     ds.fit_normalisation().unwrap();
     ds
-}
-
-/// One random change of `bytes`: flip, overwrite with a telling value, insert, delete or
-/// duplicate a few bytes, or write a 9-byte varint (bincode's u64 form) with a large value.
-fn mutate(bytes: &mut Vec<u8>, rng: &mut ChaCha8Rng) {
-    if bytes.is_empty() {
-        bytes.push(rng.random());
-        return;
-    }
-    let at = rng.random_range(0..bytes.len());
-    match rng.random_range(0..6) {
-        0 => bytes[at] ^= 1 << rng.random_range(0..8),
-        1 => bytes[at] = [0x00, 0x01, 0x7f, 0x80, 0xfb, 0xfc, 0xfd, 0xff][rng.random_range(0..8)],
-        2 => {
-            let n = rng.random_range(1..9);
-            for _ in 0..n {
-                bytes.insert(at, rng.random());
-            }
-        }
-        3 => {
-            let n = rng.random_range(1..9).min(bytes.len() - at);
-            bytes.drain(at..at + n);
-        }
-        4 => {
-            let n = rng.random_range(1..17).min(bytes.len() - at);
-            let copy = bytes[at..at + n].to_vec();
-            bytes.splice(at..at, copy);
-        }
-        _ => {
-            let v: u64 = match rng.random_range(0..3) {
-                0 => 1 << rng.random_range(20..63),
-                1 => u64::MAX - rng.random_range(0..4),
-                _ => rng.random(),
-            };
-            let mut w = vec![0xfd];
-            w.extend_from_slice(&v.to_le_bytes());
-            let end = (at + 1).min(bytes.len());
-            bytes.splice(at..end, w);
-        }
-    }
 }
 
 /// Header of `original` with the payload length and checksum of `payload`, then `payload`.
