@@ -338,3 +338,60 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
         "{e}"
     );
 }
+
+#[test]
+fn two_type_models_score_any_non_zero_edge_type_as_an_edge() {
+    // Edge types 2 in the data: a K = 2 model trains on them as edges; its evaluation on the
+    // same file used to refuse them ("label 2 is not below num_types = 2").
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut parts = smg_experiments::synthetic::hand_like(6, 30, 0)
+        .unwrap()
+        .into_parts();
+    for e in parts.edges.as_mut().unwrap() {
+        *e *= 2;
+    }
+    let data = d.join("typed.smg");
+    smg_data::Dataset::from_parts(parts)
+        .unwrap()
+        .save(&data)
+        .unwrap();
+    let m = d.join("sup");
+    ok(&[
+        "train",
+        "--model",
+        "nri-rnn",
+        "--supervised",
+        "--edge-types",
+        "2",
+        "--train",
+        s(&data),
+        "--valid",
+        s(&data),
+        "--context",
+        "10",
+        "--encoder-frames",
+        "10",
+        "--prediction-steps",
+        "5",
+        "--epochs",
+        "1",
+        "--hidden",
+        "8",
+        "--out",
+        s(&m),
+    ]);
+    let json: serde_json::Value = serde_json::from_str(&ok(&[
+        "evaluate",
+        "--checkpoint",
+        s(&m),
+        "--data",
+        s(&data),
+        "--horizon",
+        "5",
+        "--json",
+    ]))
+    .unwrap();
+    let acc = json["edge_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&acc), "{json}");
+}

@@ -85,10 +85,11 @@ impl Dims {
         Ok(())
     }
 
-    /// Bytes of a data set of this shape: `f32` state and actions, `u8` edges and a `bool`
-    /// mask per node. Saturates; call after [`Dims::check_addressable`].
+    /// Bytes of a data set of this shape (of one sample if it has none: what code sized by a
+    /// sample's shape allocates): `f32` state and actions, `u8` edges and a `bool` mask per
+    /// node. Saturates; call after [`Dims::check_addressable`].
     fn bytes(&self) -> u64 {
-        let s = self.samples as u64;
+        let s = self.samples.max(1) as u64;
         let per_sample = [
             4 * self.state_len_per_sample(),
             4 * (self.frames as u64) * (self.action_dims as u64),
@@ -749,6 +750,14 @@ mod tests {
             ..small
         };
         assert!(huge.check_addressable().is_ok());
+        // No samples, but a sample shape of 2^30 state dims: per-sample code (statistics over
+        // every dim, window starts) would still allocate for it.
+        let empty_wide = Dims {
+            samples: 0,
+            state_dims: 1 << 30,
+            ..small
+        };
+        assert!(empty_wide.bytes() >= 100 * 12 * 4 << 30);
         if let Some(have) = crate::memory::total_mib() {
             match huge.check_buffers() {
                 Err(e @ DataError::InvalidArgument { field: "dims", .. }) => {
@@ -757,6 +766,7 @@ mod tests {
                 }
                 other => panic!("{other:?}"),
             }
+            assert!(empty_wide.check_buffers().is_err());
         }
     }
 

@@ -233,7 +233,14 @@ fn graph_scores(
             .map(|&t| t as u8)
             .collect();
         let truth = match ds.sample_edges(w.sample) {
-            Some(m) => Some(matrix_to_edges(m, 1, d.nodes)?),
+            // With two types the model's training reads any non-zero type as an edge
+            // (smg-gnn's labels); the scoring reads the data the same way.
+            Some(m) => Some(
+                matrix_to_edges(m, 1, d.nodes)?
+                    .into_iter()
+                    .map(|t| if k == 2 { u8::from(t != 0) } else { t })
+                    .collect::<Vec<u8>>(),
+            ),
             None => None,
         };
         if let Some(t) = &truth {

@@ -90,6 +90,10 @@ pub struct NriConfig {
     pub batch_shards: usize,
 }
 
+/// The most edge types a model may have: the edge metrics' search for the best label
+/// permutation (smg-metrics) is exhaustive over the `K!` permutations and stops at 8.
+pub const MAX_EDGE_TYPES: usize = 8;
+
 impl Default for NriConfig {
     fn default() -> Self {
         Self {
@@ -123,11 +127,12 @@ impl NriConfig {
                 expected,
             })
         };
-        if self.edge_types < 2 {
-            return bad("edge_types", self.edge_types.to_string(), "at least 2");
+        if !(2..=MAX_EDGE_TYPES).contains(&self.edge_types) {
+            // The edge metrics' permutation search stops at 8 types: a model with more could
+            // be trained but not evaluated.
+            return bad("edge_types", self.edge_types.to_string(), "2 to 8");
         }
         for (field, v) in [
-            ("edge_types", self.edge_types),
             ("encoder_hidden", self.encoder_hidden),
             ("decoder_hidden", self.decoder_hidden),
         ] {

@@ -41,7 +41,7 @@ mod model;
 pub mod springs;
 mod train;
 
-pub use config::{AggNorm, DecoderKind, NriConfig, Supervision};
+pub use config::{AggNorm, DecoderKind, MAX_EDGE_TYPES, NriConfig, Supervision};
 pub use error::GnnError;
 pub use graph::{EdgeIndex, edge_endpoints, num_edges};
 pub use layers::{MlpDecoder, MlpEncoder, RnnDecoder};

@@ -288,7 +288,7 @@ pub fn train<M: Task>(
 /// bit-identical weights with 1 or 2 threads.
 ///
 /// # Errors
-/// As [`train`], and a configuration error for `shards = 0`.
+/// As [`train`], and a configuration error for `shards = 0` or more shards than the batch size.
 pub fn train_sharded<M: Task + Sync>(
     task: &M,
     store: &mut ParamStore<f32>,
@@ -301,6 +301,15 @@ pub fn train_sharded<M: Task + Sync>(
             field: "shards",
             value: "0".into(),
             expected: "at least 1",
+        });
+    }
+    if shards > cfg.batch_size.max(1) {
+        // Each shard holds part of a batch; more shards than items would only allocate
+        // sessions that never run (a shard count of 2^40 from a configuration aborted).
+        return Err(NnError::Config {
+            field: "shards",
+            value: shards.to_string(),
+            expected: "at most the batch size",
         });
     }
     if shards == 1 {
