@@ -757,7 +757,7 @@ mod tests {
             state_dims: 1 << 30,
             ..small
         };
-        assert!(empty_wide.bytes() >= 100 * 12 * 4 << 30);
+        assert!(empty_wide.bytes() >= (100 * 12 * 4) << 30);
         if let Some(have) = crate::memory::total_mib() {
             match huge.check_buffers() {
                 Err(e @ DataError::InvalidArgument { field: "dims", .. }) => {
