@@ -42,6 +42,15 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
     let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data(&a.data, "--data")?;
     let frames = data.dims().frames;
+    if frames <= rec.context {
+        anyhow::bail!(
+            "--data {}: samples of {frames} frames, but this model reads {} context frames \
+             before its first prediction; expected samples of at least {} frames",
+            a.data.display(),
+            rec.context,
+            rec.context.saturating_add(1)
+        );
+    }
     if rec.context.saturating_add(a.horizon) > frames {
         anyhow::bail!(
             "--horizon {}: samples of {} have {frames} frames and this model reads {} context \

@@ -42,6 +42,21 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
     if a.horizon == 0 {
         anyhow::bail!("--horizon 0: expected at least 1");
     }
+    if let Some(out) = &a.out {
+        // The CSV replaces --out whole: never the data set or a file of the model.
+        let same =
+            |p: &std::path::Path| match (std::fs::canonicalize(out), std::fs::canonicalize(p)) {
+                (Ok(o), Ok(p)) => o == p || o.starts_with(&p),
+                _ => false,
+            };
+        if same(&a.data) || same(&a.checkpoint) {
+            anyhow::bail!(
+                "--out {}: expected a file other than --data and outside --checkpoint (it would \
+                 be overwritten with the CSV)",
+                out.display()
+            );
+        }
+    }
     let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data(&a.data, "--data")?;
     let frames = data.dims().frames;
@@ -50,6 +65,15 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
         .start
         .checked_add(rec.context)
         .and_then(|x| x.checked_add(a.horizon));
+    if frames <= rec.context {
+        anyhow::bail!(
+            "--data {}: samples of {frames} frames, but this model reads {} context frames \
+             before its first prediction; expected samples of at least {} frames",
+            a.data.display(),
+            rec.context,
+            rec.context.saturating_add(1)
+        );
+    }
     if last.is_none_or(|l| l > frames) {
         let room = frames.saturating_sub(rec.context);
         if room < a.horizon {

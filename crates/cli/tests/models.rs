@@ -170,6 +170,37 @@ fn train_evaluate_infer_predict_round_trip() {
         "99",
     ]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--sample"));
+    // --out onto the data set or into the model: refused, both left as they were.
+    let before = std::fs::read(&valid).unwrap();
+    let record = nri.join("smg-model.json");
+    for target in [&valid, &record] {
+        let e = fails(&[
+            "predict",
+            "--checkpoint",
+            s(&nri),
+            "--data",
+            s(&valid),
+            "--out",
+            s(target),
+        ]);
+        assert!(e.contains("--out"), "{e}");
+    }
+    assert_eq!(std::fs::read(&valid).unwrap(), before);
+    // Samples no longer than the context: the data is named, not "--horizon at most 0".
+    let short = d.join("short.smg");
+    smg_experiments::synthetic::hand_like(2, 10, 3)
+        .unwrap()
+        .save(&short)
+        .unwrap();
+    for cmd in ["evaluate", "predict"] {
+        let e = fails(&[cmd, "--checkpoint", s(&nri), "--data", s(&short)]);
+        assert!(
+            e.contains("--data") && e.contains("at least 11 frames"),
+            "{e}"
+        );
+    }
+    assert!(smg_data::Dataset::load(&valid).is_ok());
+    ok(&["evaluate", "--checkpoint", s(&nri), "--data", s(&valid)]);
 }
 
 /// The stderr of a failing `smg` run (asserting that it fails).
@@ -394,4 +425,29 @@ fn two_type_models_score_any_non_zero_edge_type_as_an_edge() {
     .unwrap();
     let acc = json["edge_accuracy"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&acc), "{json}");
+}
+
+/// Under an address-space limit a width that passes `MAX_STORE_ELEMENTS` but not the memory
+/// given is an error naming the parameter, not a failed allocation inside faer (a panic).
+#[cfg(target_os = "linux")]
+#[test]
+fn a_model_the_memory_cannot_hold_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 4, 2, 30);
+    let script = format!(
+        "ulimit -v 2000000 && exec '{}' train --model mlp --train '{}' --valid '{}' --context 10 --encoder-frames 10 \
+         --hidden 30000 --epochs 1 --out '{}'",
+        env!("CARGO_BIN_EXE_smg"),
+        train.display(),
+        valid.display(),
+        d.join("big").display()
+    );
+    let out = Command::new("sh").arg("-c").arg(&script).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        !err.contains("panicked") && err.contains("cannot allocate"),
+        "{err}"
+    );
 }

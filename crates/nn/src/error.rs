@@ -106,6 +106,15 @@ pub enum NnError {
         /// [`MAX_STORE_ELEMENTS`](crate::MAX_STORE_ELEMENTS).
         limit: usize,
     },
+    /// The allocator refused the memory for a parameter (within
+    /// [`MAX_STORE_ELEMENTS`](crate::MAX_STORE_ELEMENTS), but more than the machine gives).
+    #[error("parameter `{name}`: cannot allocate {bytes} bytes")]
+    OutOfMemory {
+        /// The tensor.
+        name: String,
+        /// The bytes asked for.
+        bytes: usize,
+    },
     /// A stored tensor does not fit the model.
     #[error("{path}: parameter `{name}`: {message}")]
     ParamMismatch {

@@ -85,7 +85,19 @@ impl<T: Scalar> ParamStore<T> {
             .and_then(|n| n.checked_mul(count))
             .and_then(|n| n.checked_add(self.num_elements()));
         match total {
-            Some(t) if t <= MAX_STORE_ELEMENTS => Ok(()),
+            Some(t) if t <= MAX_STORE_ELEMENTS => {
+                // Within the limit, but the machine may still not have it (an 8 GiB matrix on
+                // a small machine, or under `ulimit -v`): ask the allocator first, so that a
+                // refusal is an error rather than a failed allocation inside faer.
+                let n = rows * cols * count;
+                let mut probe: Vec<T> = Vec::new();
+                probe
+                    .try_reserve_exact(n)
+                    .map_err(|_| NnError::OutOfMemory {
+                        name: name.to_string(),
+                        bytes: n.saturating_mul(std::mem::size_of::<T>()),
+                    })
+            }
             _ => Err(NnError::TooLarge {
                 name: name.to_string(),
                 rows,
