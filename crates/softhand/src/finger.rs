@@ -37,6 +37,10 @@ pub struct Segment {
     pub elements: usize,
 }
 
+/// The most beam elements one finger may have in all (the thesis' finger has 10; the mesh
+/// study of docs/simulator.md refines it to 40).
+pub const MAX_ELEMENTS: usize = 1000;
+
 /// Finger geometry: segments from the clamped base to the tip, sampled points, cable offset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -162,6 +166,19 @@ impl FingerGeometry {
                     0,
                 ));
             }
+        }
+        // The stiffness matrix and every implicit step grow with the element count: a
+        // hand-written 10^5 asked for 720 GB, 3,000 took minutes per frame.
+        let total = self
+            .segments
+            .iter()
+            .try_fold(0usize, |acc, s| acc.checked_add(s.elements));
+        if total.is_none_or(|n| n > MAX_ELEMENTS) {
+            return Err(invalid(
+                "geometry.segments[*].elements",
+                &format!("at most {MAX_ELEMENTS} elements per finger in all"),
+                total.map_or("more than 2^64".to_string(), |n| n.to_string()),
+            ));
         }
         if !(self.cable_offset.is_finite() && self.cable_offset > 0.0) {
             return Err(invalid(

@@ -61,6 +61,9 @@ impl Placement {
     }
 }
 
+/// The most implicit steps per frame [`Timing::substeps`] may ask for (the suite uses 4).
+pub const MAX_SUBSTEPS: usize = 10_000;
+
 /// Timing of a trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -139,8 +142,12 @@ impl PreparedFinger {
                 commands.len(),
             ));
         }
-        if timing.substeps == 0 {
-            return Err(invalid("timing.substeps", "at least 1", 0));
+        if timing.substeps == 0 || timing.substeps > MAX_SUBSTEPS {
+            return Err(invalid(
+                "timing.substeps",
+                &format!("1 to {MAX_SUBSTEPS} implicit steps per frame"),
+                timing.substeps,
+            ));
         }
         if let Some(c) = commands.iter().find(|c| !c.is_finite()) {
             return Err(invalid("commands", "finite values", c));

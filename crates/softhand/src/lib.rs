@@ -41,9 +41,12 @@ pub mod suite;
 
 pub use error::{Result, SoftHandError};
 pub use finger::{
-    Actuation, FingerGeometry, FingerModel, FingerParams, FingerState, StaticLoad, Stepper,
+    Actuation, FingerGeometry, FingerModel, FingerParams, FingerState, MAX_ELEMENTS, StaticLoad,
+    Stepper,
 };
-pub use gripper::{BendDirection, HandSpec, HandTrajectory, Placement, PreparedFinger, Timing};
+pub use gripper::{
+    BendDirection, HandSpec, HandTrajectory, MAX_SUBSTEPS, Placement, PreparedFinger, Timing,
+};
 pub use material::Material;
 pub use motion::{ALL_FAMILIES, MotionFamily, MotionSpec, WaveParams};
 pub use necklace::{Configuration, SLOTS, configurations, necklace_counts};

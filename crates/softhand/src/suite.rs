@@ -553,6 +553,14 @@ impl HandRun {
             state_dims: 3,
             action_dims: width,
         };
+        let one = Dims { samples: 1, ..dims };
+        one.check_buffers().map_err(|e| {
+            invalid(
+                "suite.timing.frames",
+                "a number of frames whose buffers fit in memory",
+                format!("{} ({e})", dims.frames),
+            )
+        })?;
         dims.check_buffers().map_err(|e| {
             invalid(
                 "samples",

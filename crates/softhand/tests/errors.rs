@@ -90,6 +90,28 @@ fn invalid_commands_and_hands_are_rejected() {
             )
             .is_err()
     );
+    // Unbounded step and element counts (a hand description's 10^7 substeps simulated for
+    // ever, 10^5 elements asked for 720 GB): refused, naming the field.
+    let e = finger
+        .simulate(
+            &[1.0; 20],
+            Timing {
+                frames: 20,
+                substeps: smg_softhand::MAX_SUBSTEPS + 1,
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("timing.substeps"), "{e}");
+    let mut g = FingerGeometry::thesis();
+    g.segments[0].elements = smg_softhand::MAX_ELEMENTS;
+    let e = PreparedFinger::new(&g, FingerParams::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("elements"), "{e}");
+    g.segments[0].elements = usize::MAX;
+    assert!(PreparedFinger::new(&g, FingerParams::default()).is_err());
     let hand = HandSpec {
         slots: vec![0, 0],
         geometry: FingerGeometry::thesis(),
