@@ -68,6 +68,43 @@ fn merge(base: &mut serde_json::Value, extra: &serde_json::Value) {
     }
 }
 
+/// Fields of each family's configuration that its row (`--model`, `--supervised`,
+/// `--edge-types`, `--prediction-steps`, `--context`, `--encoder-frames`, or the profile's
+/// protocol) sets: an extra that changed them would train another model than the one its
+/// label, key and evaluation describe (an `edge_types` of 10 trained, then could not be
+/// evaluated; a `decoder` of `mlp` under `nri-rnn` trained an NRI-mlp recorded as NRI-rnn).
+fn owned_fields(kind: ModelKind) -> &'static [&'static str] {
+    match kind {
+        ModelKind::Linear => &["selection.horizon"],
+        ModelKind::Mlp => &["train.windows.horizon"],
+        ModelKind::Lstm => &["train.windows.horizon", "burn_in"],
+        ModelKind::NriMlp | ModelKind::NriRnn => &[
+            "model.edge_types",
+            "model.decoder",
+            "model.supervision",
+            "context",
+            "encoder_frames",
+            "prediction_steps",
+            "first_start",
+        ],
+        ModelKind::HoldLast => &[],
+    }
+}
+
+/// The value at the dotted `path` of `v`, as JSON text.
+fn extra_value(v: &serde_json::Value, path: &str) -> String {
+    path.split('.')
+        .try_fold(v, |v, k| v.as_object()?.get(k))
+        .map_or_else(String::new, |x| x.to_string())
+}
+
+/// Whether the object `v` holds the dotted `path`.
+fn has_path(v: &serde_json::Value, path: &str) -> bool {
+    path.split('.')
+        .try_fold(v, |v, k| v.as_object()?.get(k))
+        .is_some()
+}
+
 /// `base` with `settings.extra` merged in, as the family's config type.
 fn with_extra<T: Serialize + DeserializeOwned>(
     kind: ModelKind,
@@ -82,6 +119,14 @@ fn with_extra<T: Serialize + DeserializeOwned>(
         )
     })?;
     let extra = serde_json::Value::Object(settings.extra.clone());
+    if let Some(f) = owned_fields(kind).iter().find(|f| has_path(&extra, f)) {
+        return Err(ExpError::config(
+            format!("models.{}.extra.{f}", kind.name()),
+            "no value: the model's row sets it (the model, --supervised, --edge-types, \
+             --prediction-steps, --context or --encoder-frames; in a profile, the protocol)",
+            extra_value(&extra, f),
+        ));
+    }
     merge(&mut v, &extra);
     // serde drops fields it does not know: a misspelt one would silently train the default.
     // serde_ignored reports every field the config type did not take (null-valued ones too).
@@ -548,5 +593,44 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown field(s) refine.batch_sise"), "{e}");
+    }
+
+    #[test]
+    fn extras_cannot_change_what_the_row_sets() {
+        let mut s = FamilySettings {
+            hidden: 8,
+            epochs: 1,
+            batch_size: 4,
+            lr: 1e-3,
+            patience: None,
+            supervised_encoder_dropout: None,
+            extra: Default::default(),
+        };
+        let nri = smg_gnn::NriTrainConfig::default();
+        for (extra, field) in [
+            (r#"{"model": {"edge_types": 10}}"#, "model.edge_types"),
+            (r#"{"model": {"decoder": "mlp"}}"#, "model.decoder"),
+            (
+                r#"{"model": {"supervision": "encoder-only"}}"#,
+                "model.supervision",
+            ),
+            (r#"{"prediction_steps": 3}"#, "prediction_steps"),
+            (r#"{"context": 7, "model": {"tau": 0.7}}"#, "context"),
+        ] {
+            s.extra = serde_json::from_str(extra).unwrap();
+            let e = with_extra(ModelKind::NriRnn, &nri, &s)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("models.nri-rnn.extra.{field}")), "{e}");
+        }
+        // Other fields of the same objects stay settable.
+        s.extra = serde_json::from_str(r#"{"model": {"tau": 0.7}, "stride": 3}"#).unwrap();
+        let c = with_extra(ModelKind::NriRnn, &nri, &s).unwrap();
+        assert_eq!((c.model.tau, c.stride), (0.7, 3));
+        let mlp = smg_baselines::MlpConfig::default();
+        s.extra = serde_json::from_str(r#"{"train": {"windows": {"horizon": 3}}}"#).unwrap();
+        assert!(with_extra(ModelKind::Mlp, &mlp, &s).is_err());
+        s.extra = serde_json::from_str(r#"{"train": {"windows": {"stride": 3}}}"#).unwrap();
+        assert!(with_extra(ModelKind::Mlp, &mlp, &s).is_ok());
     }
 }
