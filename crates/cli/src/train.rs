@@ -248,6 +248,12 @@ fn differences(then: &serde_json::Value, now: &serde_json::Value) -> Vec<String>
 /// Refuses to continue a training in `out` that was started with other settings or data, and
 /// records this request for the next rerun.
 fn guard_resume(out: &Path, req: &serde_json::Value) -> anyhow::Result<()> {
+    if out.exists() && !out.is_dir() {
+        bail!(
+            "--out {}: expected a directory, found a file",
+            out.display()
+        );
+    }
     let path = out.join(REQUEST_FILE);
     let started = out.join(standalone::MODEL_RECORD).is_file()
         || out.join("model").join(TRAIN_CHECKPOINT).is_file();
@@ -278,12 +284,6 @@ fn guard_resume(out: &Path, req: &serde_json::Value) -> anyhow::Result<()> {
         }
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     }
-    if out.exists() && !out.is_dir() {
-        bail!(
-            "--out {}: expected a directory, found a file",
-            out.display()
-        );
-    }
     std::fs::create_dir_all(out).with_context(|| format!("creating --out {}", out.display()))?;
     let text = serde_json::to_string_pretty(req)? + "\n";
     smg_experiments::store::write_atomic(&path, text.as_bytes())
@@ -299,6 +299,14 @@ struct OutBefore {
     model_dir: bool,
     /// Whether the request file existed.
     request: bool,
+    /// Size and modification time of the training checkpoint, if one existed.
+    checkpoint: Option<(u64, Option<std::time::SystemTime>)>,
+}
+
+/// Size and modification time of `out`'s training checkpoint, if it has one.
+fn checkpoint_stamp(out: &Path) -> Option<(u64, Option<std::time::SystemTime>)> {
+    let m = std::fs::metadata(out.join("model").join(TRAIN_CHECKPOINT)).ok()?;
+    Some((m.len(), m.modified().ok()))
 }
 
 impl OutBefore {
@@ -316,6 +324,7 @@ impl OutBefore {
             created,
             model_dir: out.join("model").exists(),
             request: out.join(REQUEST_FILE).exists(),
+            checkpoint: checkpoint_stamp(out),
         }
     }
 
@@ -326,6 +335,15 @@ impl OutBefore {
         let started = out.join(standalone::MODEL_RECORD).is_file()
             || out.join("model").join(TRAIN_CHECKPOINT).is_file();
         if started {
+            // A training from before the request file (an older `smg train`) that this run
+            // refused without training on: the request this run wrote is not that training's,
+            // and would refuse the rerun with its real settings.
+            if !self.request
+                && self.checkpoint.is_some()
+                && checkpoint_stamp(out) == self.checkpoint
+            {
+                let _ = std::fs::remove_file(out.join(REQUEST_FILE));
+            }
             return;
         }
         if !self.request {

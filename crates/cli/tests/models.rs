@@ -451,3 +451,70 @@ fn a_model_the_memory_cannot_hold_is_an_error() {
         "{err}"
     );
 }
+
+#[test]
+fn a_refused_resume_of_an_old_training_leaves_its_settings_free() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 6, 3, 30);
+    let out = d.join("m");
+    let args = |model: &str| -> Vec<String> {
+        [
+            "train",
+            "--model",
+            model,
+            "--train",
+            s(&train),
+            "--valid",
+            s(&valid),
+            "--context",
+            "10",
+            "--encoder-frames",
+            "10",
+            "--hidden",
+            "8",
+            "--epochs",
+            "1",
+            "--out",
+            s(&out),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect()
+    };
+    let run = |model: &str| {
+        let v = args(model);
+        smg(&v.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    assert!(run("mlp").status.success());
+    // A training of an older `smg train`: no request file.
+    let request = out.join("smg-train-request.json");
+    std::fs::remove_file(&request).unwrap();
+    // Another model into it: refused by the checkpoint, and the request it wrote goes again.
+    assert!(!run("lstm").status.success());
+    assert!(!request.exists(), "the refused run's request stayed behind");
+    // The training's own settings still resume it (they used to be refused as a change).
+    let again = run("mlp");
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    // --out naming a file: said so, not "Not a directory".
+    let e = fails(&[
+        "train",
+        "--model",
+        "mlp",
+        "--train",
+        s(&train),
+        "--valid",
+        s(&valid),
+        "--context",
+        "10",
+        "--encoder-frames",
+        "10",
+        "--out",
+        s(&train),
+    ]);
+    assert!(e.contains("expected a directory, found a file"), "{e}");
+}
