@@ -454,9 +454,26 @@ pub fn import_npy(dir: &Path, split: &str, suffix: &str, opts: &NpyImport) -> Re
         mask: Some(mask),
         ..DatasetParts::default()
     })
-    .map_err(|e| DataError::InvalidFile {
-        path: paths.loc.clone(),
-        cause: Box::new(e),
+    .map_err(|e| {
+        // Name the file the offending value came from.
+        let path = match &e {
+            DataError::NonFinite {
+                field: "state",
+                dim,
+                ..
+            } if *dim >= d_n => &paths.vel,
+            DataError::NonFinite {
+                field: "actions", ..
+            } => &paths.vel,
+            DataError::EdgeDiagonal { .. } | DataError::EdgeTouchesAbsentNode { .. } => {
+                &paths.edges
+            }
+            _ => &paths.loc,
+        };
+        DataError::InvalidFile {
+            path: path.clone(),
+            cause: Box::new(e),
+        }
     })
 }
 
@@ -899,10 +916,47 @@ mod tests {
             ..NpyImport::default()
         };
         match import_npy(dir.path(), "train", "", &opts) {
-            Err(DataError::InvalidFile { cause, .. }) => assert!(matches!(
-                *cause,
-                DataError::EdgeTouchesAbsentNode { sample: 1, .. }
-            )),
+            Err(DataError::InvalidFile { cause, path }) => {
+                assert!(matches!(
+                    *cause,
+                    DataError::EdgeTouchesAbsentNode { sample: 1, .. }
+                ));
+                assert_eq!(path, paths.edges, "the edges file is named");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_bad_value_names_the_file_it_came_from() {
+        let dir = tempfile::tempdir().unwrap();
+        let ds = hand_like();
+        let paths = NpyPaths::new(dir.path(), "train", "");
+        let opts = NpyImport {
+            vel: VelMeaning::Velocities,
+            ..NpyImport::default()
+        };
+        // A NaN in vel (read as velocities): the vel file, not loc.
+        export_npy(&ds, dir.path(), "train", "", &NpyExport::default()).unwrap();
+        let mut vel = read_array(&paths.vel, false).unwrap();
+        vel.data[3] = f64::NAN;
+        let shape = [vel.shape[0], vel.shape[1], vel.shape[2], vel.shape[3]];
+        write_float(&paths.vel, shape, NpyFloat::F64, &vel.data).unwrap();
+        match import_npy(dir.path(), "train", "", &opts) {
+            Err(DataError::InvalidFile { cause, path }) => {
+                assert!(matches!(*cause, DataError::NonFinite { .. }), "{cause}");
+                assert_eq!(path, paths.vel);
+            }
+            other => panic!("{other:?}"),
+        }
+        // A NaN in loc: loc.
+        export_npy(&ds, dir.path(), "train", "", &NpyExport::default()).unwrap();
+        let mut loc = read_array(&paths.loc, false).unwrap();
+        loc.data[3] = f64::NAN;
+        let shape = [loc.shape[0], loc.shape[1], loc.shape[2], loc.shape[3]];
+        write_float(&paths.loc, shape, NpyFloat::F64, &loc.data).unwrap();
+        match import_npy(dir.path(), "train", "", &opts) {
+            Err(DataError::InvalidFile { path, .. }) => assert_eq!(path, paths.loc),
             other => panic!("{other:?}"),
         }
     }
