@@ -236,6 +236,21 @@ impl Profile {
         pos("protocol.eval_horizon", p.eval_horizon)?;
         pos("protocol.eval_batch", p.eval_batch)?;
         pos("protocol.prediction_steps", p.prediction_steps)?;
+        for (field, n) in [
+            (
+                "protocol.train_windows_per_sample",
+                p.train_windows_per_sample,
+            ),
+            (
+                "protocol.eval_windows_per_sample",
+                p.eval_windows_per_sample,
+            ),
+        ] {
+            if let Some(n) = n {
+                // 0 windows per sample would leave every cell nothing to train or evaluate on.
+                pos(field, n)?;
+            }
+        }
         if let Some(h) = p.edge_type_encoder_hidden {
             pos("protocol.edge_type_encoder_hidden", h)?;
         }
@@ -461,6 +476,10 @@ lr = 1e-3
         );
         bad(base.replace("seeds = 2", "seeds = 1001"), "seeds");
         bad(base.replace("seeds = 2", "seeds = 1099511627776"), "seeds");
+        bad(
+            base.replace("[protocol]", "[protocol]\ntrain_windows_per_sample = 0"),
+            "protocol.train_windows_per_sample",
+        );
         // A profile built in code (TOML's integers stop at 2^63 − 1).
         let mut p = Profile::from_toml(&base, Path::new("t.toml")).unwrap();
         p.seed_base = u64::MAX - 1;

@@ -346,6 +346,9 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         root: &root,
         code: &opts.code,
     };
+    if !opts.report_only {
+        check_configurations(&ctx, &cells)?;
+    }
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));
     let run_one = |cell: &mut CellResult| {
@@ -409,6 +412,28 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         truth_graph,
         work,
     })
+}
+
+/// Builds every trained cell's effective configuration (the profile's settings with its
+/// extras merged) before any cell starts: a misspelt or refused extra of a family is an error
+/// at the start of the run, not when that family's first cell comes up hours later.
+fn check_configurations(ctx: &RunCtx<'_>, cells: &[CellResult]) -> Result<()> {
+    let hidden = ProgressBar::hidden();
+    for cell in cells.iter().filter(|c| c.spec.kind.is_trained()) {
+        let keys = CellKeys::of(ctx, cell)?;
+        let req = FitRequest {
+            spec: &cell.spec,
+            settings: keys.settings,
+            train: &ctx.data.train,
+            valid: &ctx.data.valid,
+            windows: &keys.windows,
+            seed: cell.seed,
+            dir: &keys.dir,
+            progress: &hidden,
+        };
+        crate::families::baseline_config(&req)?;
+    }
+    Ok(())
 }
 
 /// What every cell of a run shares.

@@ -500,3 +500,26 @@ fn report_only_without_data_is_a_clear_error_and_simulates_nothing() {
     assert!(err.to_string().contains("trainset.smg"), "{err}");
     assert!(snapshot(dir.path()).is_empty());
 }
+
+#[test]
+fn a_bad_extra_stops_the_run_before_any_cell_trains() {
+    // The LSTM's cells come first by cost; the misspelt NRI-rnn extra would only have been
+    // found when an NRI-rnn cell started.
+    let dir = tempfile::tempdir().unwrap();
+    let mut p = profile(20);
+    let fam = p.models.get_mut("nri-rnn").unwrap();
+    fam.extra = serde_json::from_str(r#"{"model": {"tua": 0.3}}"#).unwrap();
+    let d = data(&p);
+    let e = runner::run_with_data(&p, &d, &opts(dir.path()))
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        e.contains("models.nri-rnn.extra") && e.contains("model.tua"),
+        "{e}"
+    );
+    assert!(
+        !dir.path().join("unit").join("cells").exists(),
+        "no cell was started"
+    );
+}
