@@ -127,7 +127,17 @@ pub enum NnError {
     },
     /// Training produced a NaN or infinite loss.
     #[error(
-        "non-finite training loss {value} at epoch {epoch}, batch {batch}; the last good checkpoint (epoch {last_good_epoch:?}) is kept"
+        "non-finite training loss {value} in epoch {} (batch {}, both counted from 1); {}",
+        .epoch + 1,
+        .batch + 1,
+        match .last_good_epoch {
+            Some(e) => format!(
+                "the parameters are rolled back to the end of epoch {}, the last good one (its \
+                 checkpoint, if the training writes one, is kept)",
+                e + 1
+            ),
+            None => "no epoch had finished (a smaller learning rate may help)".to_string(),
+        }
     )]
     NonFiniteLoss {
         /// Epoch (0-based).

@@ -327,7 +327,12 @@ fn non_finite_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint()
         }
         e => panic!("unexpected error {e}"),
     }
-    assert!(err.to_string().contains("non-finite training loss"));
+    let msg = err.to_string();
+    assert!(msg.contains("non-finite training loss"), "{msg}");
+    assert!(
+        msg.contains("in epoch 3 (batch 4") && msg.contains("end of epoch 2"),
+        "{msg}"
+    );
     let ck = Checkpoint::load(&path, arch).unwrap();
     assert_eq!(ck.epoch, 2, "the checkpoint of the last good epoch is kept");
     // The store was rolled back to the start of the failing epoch = the checkpoint.
