@@ -41,6 +41,9 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data(&a.data, "--data")?;
+    if data.samples() == 0 {
+        anyhow::bail!("--data {}: the data set has no samples", a.data.display());
+    }
     let frames = data.dims().frames;
     if frames <= rec.context {
         anyhow::bail!(

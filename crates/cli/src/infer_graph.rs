@@ -47,8 +47,11 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
             a.data.display(),
             rec.context,
             rec.encoder_frames,
-            rec.context + 1
+            rec.context.saturating_add(1)
         );
+    }
+    if data.samples() == 0 {
+        anyhow::bail!("--data {}: the data set has no samples", a.data.display());
     }
     if a.sample >= data.samples() {
         anyhow::bail!(

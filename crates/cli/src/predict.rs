@@ -59,6 +59,9 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data(&a.data, "--data")?;
+    if data.samples() == 0 {
+        anyhow::bail!("--data {}: the data set has no samples", a.data.display());
+    }
     let frames = data.dims().frames;
     // The window: context frames START … START + context − 1, then HORIZON predicted ones.
     let last = a

@@ -199,6 +199,16 @@ fn train_evaluate_infer_predict_round_trip() {
             "{e}"
         );
     }
+    // A data set without samples: said so (not "expected 0 ..= 0" or a sample "below 0").
+    let empty = d.join("empty.smg");
+    smg_experiments::synthetic::hand_like(0, 40, 3)
+        .unwrap()
+        .save(&empty)
+        .unwrap();
+    for cmd in ["evaluate", "predict", "infer-graph"] {
+        let e = fails(&[cmd, "--checkpoint", s(&nri), "--data", s(&empty)]);
+        assert!(e.contains("has no samples"), "{cmd}: {e}");
+    }
     assert!(smg_data::Dataset::load(&valid).is_ok());
     ok(&["evaluate", "--checkpoint", s(&nri), "--data", s(&valid)]);
 }
