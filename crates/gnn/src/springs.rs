@@ -295,6 +295,20 @@ fn guard_checkpoint(c: &SpringsCheck) -> Result<(), GnnError> {
         message,
     };
     if ck.exists() {
+        // Whatever is there must be a checkpoint before anything advises deleting it.
+        let mut head = [0u8; 8];
+        let is_checkpoint = std::fs::File::open(ck)
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
+            .is_ok()
+            && &head == smg_nn::checkpoint::MAGIC;
+        if !is_checkpoint {
+            return Err(file_err(
+                ck,
+                "exists and is not an smg checkpoint; --checkpoint must name a new file or one \
+                 an earlier `smg check springs` wrote"
+                    .into(),
+            ));
+        }
         let text = std::fs::read_to_string(&sidecar).map_err(|e| {
             file_err(
                 &sidecar,
@@ -366,5 +380,31 @@ mod tests {
             let e = springs_check(&c).unwrap_err().to_string();
             assert!(e.contains("invalid NRI configuration"), "{e}");
         }
+    }
+
+    #[test]
+    fn a_checkpoint_path_holding_another_file_is_refused_without_advising_deletion() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("train.smg");
+        std::fs::write(&data, b"SMGDATA\0 the user's data set").unwrap();
+        let c = SpringsCheck {
+            checkpoint: Some(data.clone()),
+            ..SpringsCheck::default()
+        };
+        let e = guard_checkpoint(&c).unwrap_err().to_string();
+        assert!(
+            e.contains("not an smg checkpoint") && !e.contains("delete"),
+            "{e}"
+        );
+        assert_eq!(
+            std::fs::read(&data).unwrap(),
+            b"SMGDATA\0 the user's data set"
+        );
+        // A new path is fine (its settings are written beside it).
+        let fresh = SpringsCheck {
+            checkpoint: Some(dir.path().join("new.ckpt")),
+            ..SpringsCheck::default()
+        };
+        assert!(guard_checkpoint(&fresh).is_ok());
     }
 }
