@@ -77,8 +77,13 @@ fn validate(a: &TrainStepArgs) -> Result<()> {
     ])?;
     let shards = a.shards.unwrap_or(a.threads);
     if shards == 0 || shards > a.batch {
+        // Without --shards the count is the thread count's: name the option that set it.
+        let given = match a.shards {
+            Some(_) => format!("--shards {shards}"),
+            None => format!("--threads {shards} (batch shards default to the thread count)"),
+        };
         bail!(
-            "--shards {shards}: expected 1 ..= --batch {} (each shard holds whole batch items)",
+            "{given}: expected 1 ..= --batch {} shards (each shard holds whole batch items)",
             a.batch
         );
     }

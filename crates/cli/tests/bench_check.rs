@@ -118,6 +118,8 @@ fn bench_options_that_cannot_be_timed_as_asked_are_refused() {
         (&["--batch", "0"][..], "--batch 0"),
         (&["--threads", "0"][..], "--threads 0"),
         (&["--batch", "2", "--shards", "3"][..], "--shards 3"),
+        // The default shard count is the thread count: the message names --threads.
+        (&["--batch", "1", "--threads", "2"][..], "--threads 2"),
         (&["--dec-frames", "1"][..], "--dec-frames 1"),
     ] {
         let mut a = vec!["bench", "train-step", "--steps", "1"];
