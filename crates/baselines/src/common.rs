@@ -138,18 +138,33 @@ impl Default for TrainSettings {
 
 impl TrainSettings {
     pub(crate) fn validate(&self, field: &'static str) -> Result<()> {
+        // The full path of a field of these settings (`mlp.train.shards`), for the message.
+        let at = |leaf: &'static str| -> &'static str {
+            match (field, leaf) {
+                ("mlp.train", "windows.horizon") => "mlp.train.windows.horizon",
+                ("mlp.train", "shards") => "mlp.train.shards",
+                ("mlp.train", "loss") => "mlp.train.loss.GaussianNll.variance",
+                ("lstm.train", "windows.horizon") => "lstm.train.windows.horizon",
+                ("lstm.train", "shards") => "lstm.train.shards",
+                ("lstm.train", "loss") => "lstm.train.loss.GaussianNll.variance",
+                ("linear.refine", "windows.horizon") => "linear.refine.windows.horizon",
+                ("linear.refine", "shards") => "linear.refine.shards",
+                ("linear.refine", "loss") => "linear.refine.loss.GaussianNll.variance",
+                _ => field,
+            }
+        };
         if self.windows.horizon == 0 {
-            return Err(config(field, "0", "windows.horizon ≥ 1"));
+            return Err(config(at("windows.horizon"), 0, "at least 1"));
         }
         if self.shards == 0 {
-            return Err(config(field, "shards = 0", "shards ≥ 1"));
+            return Err(config(at("shards"), 0, "at least 1"));
         }
         if let Loss::GaussianNll { variance } = self.loss
             && !(variance > 0.0 && variance.is_finite())
         {
             return Err(config(
-                field,
-                variance.to_string(),
+                at("loss"),
+                variance,
                 "a positive finite NLL variance",
             ));
         }

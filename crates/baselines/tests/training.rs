@@ -272,7 +272,14 @@ fn sharded_training_is_deterministic_and_trains() {
     let (first, last) = fall(&a.report);
     assert!(last < first / 5.0, "{first} → {last}");
     cfg.train.shards = 0;
-    assert!(LstmModel::fit(&data, &data, &cfg, &FitOptions::default()).is_err());
+    let e = LstmModel::fit(&data, &data, &cfg, &FitOptions::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        e.contains("lstm.train.shards = 0 (expected at least 1)"),
+        "{e}"
+    );
     // More shards than a batch holds: refused (2^40 of them used to abort on the allocation
     // of their sessions).
     for shards in [cfg.train.batch_size + 1, 1 << 40] {
