@@ -528,3 +528,45 @@ fn a_refused_resume_of_an_old_training_leaves_its_settings_free() {
     ]);
     assert!(e.contains("expected a directory, found a file"), "{e}");
 }
+
+#[test]
+fn a_validation_set_that_does_not_fit_the_training_set_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, _) = hand_sets(d, 4, 2, 30);
+    let mut parts = smg_experiments::synthetic::hand_like(2, 30, 9)
+        .unwrap()
+        .into_parts();
+    parts.quantities = vec![
+        smg_data::Quantity::new("position", 2, "mm"),
+        smg_data::Quantity::new("velocity", 1, ""),
+    ];
+    let other = d.join("other-kind.smg");
+    smg_data::Dataset::from_parts(parts)
+        .unwrap()
+        .save(&other)
+        .unwrap();
+    let e = fails(&[
+        "train",
+        "--model",
+        "mlp",
+        "--train",
+        s(&train),
+        "--valid",
+        s(&other),
+        "--context",
+        "10",
+        "--encoder-frames",
+        "10",
+        "--epochs",
+        "1",
+        "--hidden",
+        "4",
+        "--out",
+        s(&d.join("m")),
+    ]);
+    assert!(
+        e.contains("other-kind.smg") && e.contains("normalisation"),
+        "{e}"
+    );
+}

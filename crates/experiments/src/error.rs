@@ -62,6 +62,15 @@ pub enum ExpError {
         /// The cause.
         message: String,
     },
+    /// A data set file that cannot be used as asked (e.g. a validation set in other units
+    /// than the training set's normalisation), naming the file.
+    #[error("{path}: {source}")]
+    DataFile {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: smg_data::DataError,
+    },
     /// A stored file does not hold what it should.
     #[error("{path}: {message}")]
     Corrupt {

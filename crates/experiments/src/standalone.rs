@@ -85,14 +85,30 @@ pub fn train(
     files: &[&Path],
     opts: &TrainOptions,
 ) -> Result<ModelRecord> {
+    // Errors of the data name the file (files = [training, validation] when given).
+    let file = |k: usize| {
+        move |e: ExpError| match (e, files.get(k)) {
+            (ExpError::Data(source), Some(p)) => ExpError::DataFile {
+                path: p.to_path_buf(),
+                source,
+            },
+            (e, _) => e,
+        }
+    };
     let norm = match train.normalisation() {
         Some(n) => n.clone(),
         None => {
             let mut t = train.clone();
-            t.fit_normalisation()?.clone()
+            t.fit_normalisation()
+                .map_err(ExpError::from)
+                .map_err(file(0))?
+                .clone()
         }
     };
-    let (tr, va) = (to_model_units(train, &norm)?, to_model_units(valid, &norm)?);
+    let (tr, va) = (
+        to_model_units(train, &norm).map_err(file(0))?,
+        to_model_units(valid, &norm).map_err(file(1))?,
+    );
     if opts.spec.prediction_steps == 0 && opts.spec.kind != crate::registry::ModelKind::HoldLast {
         return Err(ExpError::config("prediction_steps", "at least 1 step", 0));
     }
