@@ -419,7 +419,14 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
 /// at the start of the run, not when that family's first cell comes up hours later.
 fn check_configurations(ctx: &RunCtx<'_>, cells: &[CellResult]) -> Result<()> {
     let hidden = ProgressBar::hidden();
-    for cell in cells.iter().filter(|c| c.spec.kind.is_trained()) {
+    // A family without a [models.<family>] table stays a failure of its own cells (the run
+    // goes on with the others), as without this check.
+    let configured = |c: &&CellResult| ctx.profile.family(c.spec.kind).is_ok();
+    for cell in cells
+        .iter()
+        .filter(|c| c.spec.kind.is_trained())
+        .filter(configured)
+    {
         let keys = CellKeys::of(ctx, cell)?;
         let req = FitRequest {
             spec: &cell.spec,
