@@ -40,20 +40,8 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         anyhow::bail!("--horizon 0: expected at least 1");
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
-    let data = crate::train::load_data(&a.data, "--data")?;
-    if data.samples() == 0 {
-        anyhow::bail!("--data {}: the data set has no samples", a.data.display());
-    }
+    let data = crate::train::load_data_for(&a.data, rec.context)?;
     let frames = data.dims().frames;
-    if frames <= rec.context {
-        anyhow::bail!(
-            "--data {}: samples of {frames} frames, but this model reads {} context frames \
-             before its first prediction; expected samples of at least {} frames",
-            a.data.display(),
-            rec.context,
-            rec.context.saturating_add(1)
-        );
-    }
     if rec.context.saturating_add(a.horizon) > frames {
         anyhow::bail!(
             "--horizon {}: samples of {} have {frames} frames and this model reads {} context \

@@ -58,25 +58,13 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
         }
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
-    let data = crate::train::load_data(&a.data, "--data")?;
-    if data.samples() == 0 {
-        anyhow::bail!("--data {}: the data set has no samples", a.data.display());
-    }
+    let data = crate::train::load_data_for(&a.data, rec.context)?;
     let frames = data.dims().frames;
     // The window: context frames START … START + context − 1, then HORIZON predicted ones.
     let last = a
         .start
         .checked_add(rec.context)
         .and_then(|x| x.checked_add(a.horizon));
-    if frames <= rec.context {
-        anyhow::bail!(
-            "--data {}: samples of {frames} frames, but this model reads {} context frames \
-             before its first prediction; expected samples of at least {} frames",
-            a.data.display(),
-            rec.context,
-            rec.context.saturating_add(1)
-        );
-    }
     if last.is_none_or(|l| l > frames) {
         let room = frames.saturating_sub(rec.context);
         if room < a.horizon {

@@ -122,6 +122,25 @@ pub fn load_data(path: &Path, flag: &str) -> anyhow::Result<Dataset> {
     Dataset::load(path).with_context(|| format!("{flag}: loading {}", path.display()))
 }
 
+/// `--data` for a model that reads `context` frames before it predicts: loaded, with at
+/// least one sample and samples longer than the context (`smg evaluate`, `smg predict`).
+pub fn load_data_for(path: &Path, context: usize) -> anyhow::Result<Dataset> {
+    let data = load_data(path, "--data")?;
+    if data.samples() == 0 {
+        bail!("--data {}: the data set has no samples", path.display());
+    }
+    let frames = data.dims().frames;
+    if frames <= context {
+        bail!(
+            "--data {}: samples of {frames} frames, but this model reads {context} context \
+             frames before its first prediction; expected samples of at least {} frames",
+            path.display(),
+            context.saturating_add(1)
+        );
+    }
+    Ok(data)
+}
+
 /// File (in the output directory) of the settings a training was started with.
 pub const REQUEST_FILE: &str = "smg-train-request.json";
 
