@@ -134,7 +134,7 @@ fn custom(a: &SimulateArgs, path: &std::path::Path) -> Result<()> {
         run.suite.seed = s;
     }
     println!(
-        "smg simulate --config {}: slots {:?}, E {} kPa, ν {}, motion {}, {} samples, seed {}",
+        "smg simulate --config {}: slots {:?}, E {:?} kPa, ν {:?}, motion {}, {} samples, seed {}",
         path.display(),
         run.slots,
         run.young_kpa,

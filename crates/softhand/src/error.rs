@@ -48,6 +48,28 @@ pub enum SoftHandError {
         /// What is wrong (serde names the field, line and column).
         message: String,
     },
+    /// Simulating one trajectory failed: which one and with which parameters, the solver's own
+    /// error, and the fields that govern the solver.
+    #[error("{context}: {error}; {hint}")]
+    Simulation {
+        /// The trajectory (data set and sample, or trajectory stream, and finger slot) and its
+        /// physical parameters.
+        context: String,
+        /// What the solver reported.
+        error: Box<SoftHandError>,
+        /// The configuration fields to look at.
+        hint: String,
+    },
+    /// A simulated position is too large for the `f32` values of a data set.
+    #[error(
+        "frame {frame}: a position coordinate of {value} mm does not fit the f32 of a data set"
+    )]
+    OutOfRange {
+        /// Frame of the position.
+        frame: usize,
+        /// The coordinate (mm).
+        value: f64,
+    },
     /// Reading or writing a file failed.
     #[error("i/o error on {path}: {message}")]
     Io {
@@ -61,11 +83,53 @@ pub enum SoftHandError {
 /// Result alias of the crate.
 pub type Result<T> = std::result::Result<T, SoftHandError>;
 
+impl SoftHandError {
+    /// Re-roots the field path of an [`SoftHandError::InvalidParameter`]: a name starting with
+    /// `from` gets `to` in place of that prefix (`at("", "suite.")` prefixes every name). Other
+    /// errors are returned unchanged.
+    pub(crate) fn at(self, from: &str, to: &str) -> Self {
+        match self {
+            SoftHandError::InvalidParameter {
+                name,
+                expected,
+                found,
+            } => {
+                let name = match name.strip_prefix(from) {
+                    Some(rest) => format!("{to}{rest}"),
+                    None => name,
+                };
+                SoftHandError::InvalidParameter {
+                    name,
+                    expected,
+                    found,
+                }
+            }
+            other => other,
+        }
+    }
+}
+
 /// Shorthand for an [`SoftHandError::InvalidParameter`].
+/// A number in scientific notation if its plain form would be long, like `1e300` (`{}` writes 301 digits).
+pub(crate) fn num(v: f64) -> String {
+    let plain = v.to_string();
+    if plain.len() > 16 {
+        format!("{v:e}")
+    } else {
+        plain
+    }
+}
+
 pub(crate) fn invalid(name: &str, expected: &str, found: impl std::fmt::Display) -> SoftHandError {
+    let found = found.to_string();
+    // a long plain number (a found f64 of 1e300) in scientific notation, without rounding
+    let found = match found.parse::<f64>() {
+        Ok(v) if found.len() > 16 => num(v),
+        _ => found,
+    };
     SoftHandError::InvalidParameter {
         name: name.to_string(),
         expected: expected.to_string(),
-        found: found.to_string(),
+        found,
     }
 }

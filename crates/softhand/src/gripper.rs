@@ -47,7 +47,37 @@ impl Default for Placement {
     }
 }
 
+/// Largest palm radius and clamp height (mm) a placement may use: 1 km, far beyond any hand,
+/// and small enough that every simulated position stays within the `f32` of a data set.
+pub const MAX_PLACEMENT_MM: f64 = 1e6;
+
 impl Placement {
+    /// Checks the ranges: `0 < palm_radius <= MAX_PLACEMENT_MM`, `|palm_y| <= MAX_PLACEMENT_MM`.
+    ///
+    /// ```
+    /// use smg_softhand::Placement;
+    /// assert!(Placement::default().validate().is_ok());
+    /// let flat = Placement { palm_radius: 0.0, ..Placement::default() };
+    /// assert!(flat.validate().unwrap_err().to_string().contains("placement.palm_radius"));
+    /// ```
+    pub fn validate(&self) -> Result<()> {
+        if !(self.palm_radius > 0.0 && self.palm_radius <= MAX_PLACEMENT_MM) {
+            return Err(invalid(
+                "placement.palm_radius",
+                &format!("a radius 0 < r <= {MAX_PLACEMENT_MM:e} mm"),
+                self.palm_radius,
+            ));
+        }
+        if !(self.palm_y.abs() <= MAX_PLACEMENT_MM) {
+            return Err(invalid(
+                "placement.palm_y",
+                &format!("a height of at most {MAX_PLACEMENT_MM:e} mm either way"),
+                self.palm_y,
+            ));
+        }
+        Ok(())
+    }
+
     /// World position of a finger-local point (X, Y) of the finger on `slot`.
     pub fn world(&self, slot: usize, local: [f64; 2]) -> [f64; 3] {
         let phi = (slot % SLOTS) as f64 * std::f64::consts::TAU / SLOTS as f64;
@@ -63,6 +93,23 @@ impl Placement {
 
 /// The most implicit steps per frame [`Timing::substeps`] may ask for (the suite uses 4).
 pub const MAX_SUBSTEPS: usize = 10_000;
+
+impl Timing {
+    /// Checks the ranges: at least one frame and 1 to [`MAX_SUBSTEPS`] implicit steps per frame.
+    pub fn validate(&self) -> Result<()> {
+        if self.frames == 0 {
+            return Err(invalid("timing.frames", "at least 1 frame", 0));
+        }
+        if self.substeps == 0 || self.substeps > MAX_SUBSTEPS {
+            return Err(invalid(
+                "timing.substeps",
+                &format!("1 to {MAX_SUBSTEPS} implicit steps per frame"),
+                self.substeps,
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// Timing of a trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -142,13 +189,7 @@ impl PreparedFinger {
                 commands.len(),
             ));
         }
-        if timing.substeps == 0 || timing.substeps > MAX_SUBSTEPS {
-            return Err(invalid(
-                "timing.substeps",
-                &format!("1 to {MAX_SUBSTEPS} implicit steps per frame"),
-                timing.substeps,
-            ));
-        }
+        timing.validate()?;
         if let Some(c) = commands.iter().find(|c| !c.is_finite()) {
             return Err(invalid("commands", "finite values", c));
         }
@@ -230,6 +271,7 @@ impl HandSpec {
     /// Simulates the hand; `commands[f]` drives finger f (one δ per frame, mm).
     pub fn simulate(&self, commands: &[Vec<f64>]) -> Result<HandTrajectory> {
         self.validate()?;
+        self.placement.validate()?;
         if commands.len() != self.slots.len() {
             return Err(invalid(
                 "commands",

@@ -45,7 +45,8 @@ pub use finger::{
     Stepper,
 };
 pub use gripper::{
-    BendDirection, HandSpec, HandTrajectory, MAX_SUBSTEPS, Placement, PreparedFinger, Timing,
+    BendDirection, HandSpec, HandTrajectory, MAX_PLACEMENT_MM, MAX_SUBSTEPS, Placement,
+    PreparedFinger, Timing,
 };
 pub use material::Material;
 pub use motion::{ALL_FAMILIES, MotionFamily, MotionSpec, WaveParams};

@@ -32,7 +32,7 @@ use serde::{Deserialize, Serialize};
 use smg_data::rng::{purpose_id, rng_for};
 use smg_data::{Dataset, DatasetParts, Dims, Quantity, SampleMeta};
 
-use crate::error::{Result, SoftHandError, invalid};
+use crate::error::{Result, SoftHandError, invalid, num};
 use crate::finger::{FingerGeometry, FingerParams};
 use crate::gripper::{Placement, PreparedFinger, Timing};
 use crate::material::Material;
@@ -166,6 +166,55 @@ impl Default for SuiteConfig {
     }
 }
 
+impl SuiteConfig {
+    /// Checks every field; the names of refused fields are paths from the suite's root
+    /// (`suite.params.dt`, `suite.materials[2].poisson`, …), as they appear in a hand
+    /// description ([`HandRun`]).
+    ///
+    /// `params.material` must stay at its default: every sample's material is one of
+    /// `materials` (a hand description's `young_kpa` and `poisson`), so a value there would be
+    /// silently ignored.
+    ///
+    /// ```
+    /// use smg_softhand::SuiteConfig;
+    /// assert!(SuiteConfig::default().validate().is_ok());
+    /// let mut cfg = SuiteConfig::default();
+    /// cfg.materials[2].poisson = 0.5;
+    /// let e = cfg.validate().unwrap_err().to_string();
+    /// assert!(e.contains("suite.materials[2].poisson"), "{e}");
+    /// ```
+    pub fn validate(&self) -> Result<()> {
+        let root = |e: SoftHandError| e.at("", "suite.");
+        self.geometry.validate().map_err(root)?;
+        self.params
+            .validate()
+            .map_err(|e| root(e.at("material.", "params.material.")))?;
+        if self.params.material != FingerParams::default().material {
+            return Err(invalid(
+                "suite.params.material",
+                "no value (each sample's material is one of suite.materials, or a hand \
+                 description's young_kpa and poisson)",
+                format!("{:?}", self.params.material),
+            ));
+        }
+        self.placement.validate().map_err(root)?;
+        self.timing.validate().map_err(root)?;
+        self.motion.validate().map_err(root)?;
+        for (i, m) in self.materials.iter().enumerate() {
+            m.validate()
+                .map_err(|e| e.at("material.", &format!("suite.materials[{i}].")))?;
+        }
+        if !(self.noise_std_mm.is_finite() && self.noise_std_mm >= 0.0) {
+            return Err(invalid(
+                "suite.noise_std_mm",
+                "a finite value >= 0",
+                self.noise_std_mm,
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// What one sample of a set is made of.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SamplePlan {
@@ -272,7 +321,16 @@ struct SampleOut {
 fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<SampleOut> {
     let material = cfg.materials[p.material];
     let slots = p.configuration.slots();
-    let mut out = simulate_hand_sample(cfg, material, &slots, p.family, p.stream, MAX_FINGERS)?;
+    let what = format!("{} sample {}", set.file_stem(), p.index);
+    let mut out = simulate_hand_sample(
+        cfg,
+        material,
+        &slots,
+        p.family,
+        p.stream,
+        MAX_FINGERS,
+        &what,
+    )?;
     let meta = &mut out.meta;
     meta.configuration = p.configuration.label();
     meta.material = format!("M{}", p.material);
@@ -283,6 +341,8 @@ fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<Sa
 
 /// Simulates one hand (fingers on `slots`, in that node order) with motions drawn from the
 /// stream `(cfg.seed, TRAJECTORY, stream)`, laid out for `width` finger slots (absent ones zero).
+/// A failed simulation is reported as [`SoftHandError::Simulation`] naming `what` (the sample),
+/// the finger and the physical parameters.
 fn simulate_hand_sample(
     cfg: &SuiteConfig,
     material: Material,
@@ -290,6 +350,7 @@ fn simulate_hand_sample(
     family: MotionFamily,
     stream: u64,
     width: usize,
+    what: &str,
 ) -> Result<SampleOut> {
     if slots.is_empty() || slots.len() > width {
         return Err(invalid(
@@ -302,7 +363,41 @@ fn simulate_hand_sample(
         material,
         ..cfg.params
     };
-    let finger = PreparedFinger::new(&cfg.geometry, params)?;
+    let physics = format!(
+        "E {} kPa, ν {}, density {} kg/mm³, dt {} s, gravity {} mm/s²",
+        num(material.young_kpa),
+        num(material.poisson),
+        num(material.density),
+        num(params.dt),
+        num(params.gravity)
+    );
+    let failed = |stage: String, e: SoftHandError| match e {
+        SoftHandError::NotPositiveDefinite { .. }
+        | SoftHandError::Diverged { .. }
+        | SoftHandError::NoConvergence { .. }
+        | SoftHandError::OutOfRange { .. } => SoftHandError::Simulation {
+            context: format!("{what}: {stage} ({physics})"),
+            error: Box::new(e),
+            hint: "the stiffness (young_kpa, suite.geometry), mass (density), time step \
+                   (suite.params.dt, suite.timing.substeps), damping, gravity \
+                   (suite.params.gravity) or cable travel (suite.motion.delta_min/delta_max) \
+                   are outside what the implicit solver handles; the thesis suite uses E \
+                   300-900 kPa, dt 0.005 s, gravity 9810 mm/s² and delta 8.5-28.5 mm"
+                .to_string(),
+        },
+        other => other,
+    };
+    let finger = PreparedFinger::new(&cfg.geometry, params)
+        .map_err(|e| failed("the gravity equilibrium of the finger".to_string(), e))?;
+    // The cable cannot be shortened by its own length or more.
+    let rest_length = finger.model.cable_length(&finger.equilibrium);
+    if !(cfg.motion.delta_max < rest_length) {
+        return Err(invalid(
+            "suite.motion.delta_max",
+            &format!("less than the cable's rest length of this geometry, {rest_length:.3} mm"),
+            cfg.motion.delta_max,
+        ));
+    }
     let frames = cfg.timing.frames;
     let n = width * POINTS_PER_FINGER;
     // A frame count from a hand description must not overflow the buffers below.
@@ -328,13 +423,24 @@ fn simulate_hand_sample(
     for (fi, slot) in slots.iter().enumerate() {
         let (wave, cmd) = cfg.motion.command(family, frames, &mut rng);
         amps.push(format!("{:.4}", wave.amplitude));
-        let tr = finger.simulate(&cmd, cfg.timing)?;
+        let stage = || format!("the finger on slot {slot}");
+        let tr = finger
+            .simulate(&cmd, cfg.timing)
+            .map_err(|e| failed(stage(), e))?;
         for t in 0..frames {
             for (k, pt) in tr.points[t].iter().enumerate() {
                 let w = cfg.placement.world(*slot, *pt);
                 let i = (t * n + fi * POINTS_PER_FINGER + k) * 3;
                 for d in 0..3 {
-                    state[i + d] = w[d] as f32;
+                    let v = w[d] as f32;
+                    if !v.is_finite() {
+                        let e = SoftHandError::OutOfRange {
+                            frame: t,
+                            value: w[d],
+                        };
+                        return Err(failed(stage(), e));
+                    }
+                    state[i + d] = v;
                 }
             }
             actions[t * width + fi] = cmd[t] as f32;
@@ -384,14 +490,7 @@ pub fn generate_set(
     set: SetName,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Dataset> {
-    cfg.motion.validate()?;
-    if !(cfg.noise_std_mm.is_finite() && cfg.noise_std_mm >= 0.0) {
-        return Err(invalid(
-            "suite.noise_std_mm",
-            "a finite value >= 0",
-            cfg.noise_std_mm,
-        ));
-    }
+    cfg.validate()?;
     let plans = plan(set);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let outs: Vec<SampleOut> = plans
@@ -536,8 +635,23 @@ impl HandRun {
     /// Simulates the hand `samples` times (trajectory streams 0..samples under `suite.seed`).
     pub fn generate(&self, progress: &(dyn Fn(usize) + Sync)) -> Result<Dataset> {
         let material = Material::new(self.young_kpa, self.poisson);
-        material.validate()?;
-        self.suite.motion.validate()?;
+        material.validate().map_err(|e| e.at("material.", ""))?;
+        self.suite.validate()?;
+        let defaults = SuiteConfig::default();
+        if self.suite.materials != defaults.materials {
+            return Err(invalid(
+                "suite.materials",
+                "no value (a hand description's material is young_kpa and poisson)",
+                format!("{:?}", self.suite.materials),
+            ));
+        }
+        if self.suite.noise_std_mm != defaults.noise_std_mm {
+            return Err(invalid(
+                "suite.noise_std_mm",
+                "no value (only the suite's Testset 1 adds observation noise)",
+                self.suite.noise_std_mm,
+            ));
+        }
         let family = MotionFamily::from_name(&self.motion)?;
         Configuration::from_slots(&self.slots)?;
         if self.samples == 0 {
@@ -572,8 +686,15 @@ impl HandRun {
         let outs = (0..self.samples as u64)
             .into_par_iter()
             .map(|k| {
-                let out =
-                    simulate_hand_sample(&self.suite, material, &self.slots, family, k, width);
+                let out = simulate_hand_sample(
+                    &self.suite,
+                    material,
+                    &self.slots,
+                    family,
+                    k,
+                    width,
+                    &format!("sample {k}"),
+                );
                 progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
                 out
             })
@@ -586,7 +707,7 @@ impl HandRun {
 /// of [`generate_set`] except for Testset 1's noise and Testset 4's permutation, which depend
 /// on the position in the set and are applied here to position 0).
 pub fn generate_sample(cfg: &SuiteConfig, set: SetName, index: usize) -> Result<Dataset> {
-    cfg.motion.validate()?;
+    cfg.validate()?;
     let plans = plan(set);
     let p = plans
         .get(index)
@@ -627,6 +748,8 @@ pub fn write_suite(
         path: path.display().to_string(),
         message: e.to_string(),
     };
+    // A refused configuration writes nothing.
+    cfg.validate()?;
     std::fs::create_dir_all(dir).map_err(|e| io(dir, &e))?;
     let mut written = Vec::new();
     let cfg_path = dir.join("suite.json");

@@ -177,3 +177,130 @@ fn a_frame_count_that_overflows_the_buffers_is_an_error() {
         "{err}"
     );
 }
+
+/// Every field of a hand description that the simulator cannot use is refused under its own
+/// path, before anything is simulated; a solver failure names the sample, the finger and the
+/// physical parameters.
+#[test]
+fn hand_descriptions_name_the_refused_field() {
+    use smg_softhand::suite::HandRun;
+    let cases: &[(&str, &str)] = &[
+        (r#"{"young_kpa": -3}"#, "`young_kpa`"),
+        (r#"{"poisson": 0.5}"#, "`poisson`"),
+        (
+            r#"{"suite": {"params": {"dt": 0.01}}}"#,
+            "`suite.params.dt`",
+        ),
+        (
+            r#"{"suite": {"params": {"damping_mass": -1}}}"#,
+            "`suite.params.damping_mass`",
+        ),
+        (
+            r#"{"suite": {"params": {"material": {"young_kpa": 5}}}}"#,
+            "`suite.params.material`",
+        ),
+        (
+            r#"{"suite": {"placement": {"palm_radius": -5}}}"#,
+            "`suite.placement.palm_radius`",
+        ),
+        (
+            r#"{"suite": {"placement": {"palm_radius": 1e308}}}"#,
+            "found 1e308",
+        ),
+        (
+            r#"{"suite": {"placement": {"palm_y": 1e7}}}"#,
+            "`suite.placement.palm_y`",
+        ),
+        (
+            r#"{"suite": {"timing": {"frames": 0}}}"#,
+            "`suite.timing.frames`",
+        ),
+        (
+            r#"{"suite": {"timing": {"substeps": 0}}}"#,
+            "`suite.timing.substeps`",
+        ),
+        (r#"{"suite": {"noise_std_mm": -1}}"#, "`suite.noise_std_mm`"),
+        (
+            r#"{"suite": {"noise_std_mm": 0.5}}"#,
+            "`suite.noise_std_mm`",
+        ),
+        (
+            r#"{"suite": {"materials": [{"young_kpa": 1, "poisson": 0.3, "density": 1e-6},
+                {"young_kpa": 1, "poisson": 0.3, "density": 1e-6},
+                {"young_kpa": 1, "poisson": 0.3, "density": 1e-6},
+                {"young_kpa": 1, "poisson": 0.3, "density": 1e-6}]}}"#,
+            "`suite.materials`",
+        ),
+        (
+            r#"{"suite": {"geometry": {"cable_offset": -1}}}"#,
+            "`suite.geometry.cable_offset`",
+        ),
+        (
+            r#"{"suite": {"motion": {"delta_max": 1e6}}}"#,
+            "`suite.motion.delta_max`: expected less than the cable's rest length",
+        ),
+        (
+            r#"{"suite": {"motion": {"ramp_frames": -1}}}"#,
+            "`suite.motion.ramp_frames`",
+        ),
+    ];
+    for (json, want) in cases {
+        let run: HandRun = serde_json::from_str(json).unwrap();
+        let err = run.generate(&|_| ()).unwrap_err().to_string();
+        assert!(err.contains(want), "{json}: {err}");
+    }
+}
+
+#[test]
+fn a_failed_simulation_names_the_sample_and_the_physics() {
+    use smg_softhand::suite::HandRun;
+    for (json, stage, value) in [
+        (
+            r#"{"young_kpa": 1e-300, "samples": 2}"#,
+            "the gravity equilibrium",
+            "E 1e-300 kPa",
+        ),
+        (
+            r#"{"suite": {"params": {"gravity": 1e300}}}"#,
+            "the gravity equilibrium",
+            "gravity 1e300 mm/s²",
+        ),
+        (
+            r#"{"suite": {"params": {"dt": 1e-300}}}"#,
+            "the finger on slot 0",
+            "dt 1e-300 s",
+        ),
+    ] {
+        let run: HandRun = serde_json::from_str(json).unwrap();
+        let err = run.generate(&|_| ()).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, SoftHandError::Simulation { .. }), "{msg}");
+        assert!(
+            msg.starts_with("sample 0: ") || msg.starts_with("sample 1: "),
+            "{msg}"
+        );
+        assert!(msg.contains(stage) && msg.contains(value), "{json}: {msg}");
+        assert!(msg.contains("suite.params.dt"), "{msg}");
+    }
+}
+
+#[test]
+fn a_suite_configuration_names_the_refused_field() {
+    use smg_softhand::SuiteConfig;
+    use smg_softhand::suite::{SetName, generate_sample, write_suite};
+    let mut cfg = SuiteConfig::default();
+    cfg.materials[3].young_kpa = f64::NAN;
+    let e = generate_sample(&cfg, SetName::Testset0, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`suite.materials[3].young_kpa`"), "{e}");
+    let mut cfg = SuiteConfig::default();
+    cfg.params.dt = 0.0;
+    let dir = std::env::temp_dir().join(format!("smg-bad-suite-{}", std::process::id()));
+    let e = write_suite(&cfg, &dir, Default::default(), &|_, _, _| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`suite.params.dt`"), "{e}");
+    // refused before anything is written
+    assert!(!dir.exists());
+}
