@@ -68,7 +68,7 @@ impl Placement {
                 self.palm_radius,
             ));
         }
-        if !(self.palm_y.abs() <= MAX_PLACEMENT_MM) {
+        if !self.palm_y.is_finite() || self.palm_y.abs() > MAX_PLACEMENT_MM {
             return Err(invalid(
                 "placement.palm_y",
                 &format!("a height of at most {MAX_PLACEMENT_MM:e} mm either way"),

@@ -391,7 +391,7 @@ fn simulate_hand_sample(
         .map_err(|e| failed("the gravity equilibrium of the finger".to_string(), e))?;
     // The cable cannot be shortened by its own length or more.
     let rest_length = finger.model.cable_length(&finger.equilibrium);
-    if !(cfg.motion.delta_max < rest_length) {
+    if !rest_length.is_finite() || cfg.motion.delta_max >= rest_length {
         return Err(invalid(
             "suite.motion.delta_max",
             &format!("less than the cable's rest length of this geometry, {rest_length:.3} mm"),
