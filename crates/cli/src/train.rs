@@ -94,9 +94,10 @@ pub struct TrainArgs {
     /// LSTM 50, NRI-rnn 5, LINEAR/MLP their 5–6 input frames).
     #[arg(long, default_value_t = 50)]
     pub context: usize,
-    /// NRI encoder frames (frames 0 .. N of each sample; at most --context).
-    #[arg(long, default_value_t = 50)]
-    pub encoder_frames: usize,
+    /// NRI encoder frames (frames 0 .. N of each sample; at most --context) [default: 50, or
+    /// --context if smaller]. nri-mlp and nri-rnn only.
+    #[arg(long)]
+    pub encoder_frames: Option<usize>,
     /// Distance between training window starts.
     #[arg(long, default_value_t = 5)]
     pub stride: usize,
@@ -161,8 +162,13 @@ fn validate(a: &TrainArgs) -> anyhow::Result<()> {
     if !kind.is_nri() && (a.supervised || a.edge_types != 2) {
         bail!("--supervised and --edge-types apply to nri-mlp and nri-rnn only");
     }
-    if kind.is_nri() && a.encoder_frames == 0 {
-        bail!("--encoder-frames 0: expected at least 1");
+    if let Some(n) = a.encoder_frames {
+        if !kind.is_nri() {
+            bail!("--encoder-frames applies to nri-mlp and nri-rnn only");
+        }
+        if n == 0 {
+            bail!("--encoder-frames 0: expected at least 1");
+        }
     }
     if a.edge_types < 2 || a.edge_types > MAX_PERMUTATION_TYPES {
         bail!(
@@ -171,14 +177,24 @@ fn validate(a: &TrainArgs) -> anyhow::Result<()> {
             a.edge_types
         );
     }
-    if a.encoder_frames > a.context {
+    if encoder_frames(a) > a.context {
         bail!(
             "--encoder-frames {}: expected at most --context {} (the encoder must not see predicted frames)",
-            a.encoder_frames,
+            encoder_frames(a),
             a.context
         );
     }
     Ok(())
+}
+
+/// The default of `--encoder-frames`: the thesis' encoder sees 50 frames.
+const DEFAULT_ENCODER_FRAMES: usize = 50;
+
+/// The encoder frames a training uses: `--encoder-frames`, else 50 or `--context` if smaller
+/// (for the non-NRI models, which have no encoder, the same default is recorded).
+fn encoder_frames(a: &TrainArgs) -> usize {
+    a.encoder_frames
+        .unwrap_or(DEFAULT_ENCODER_FRAMES.min(a.context))
 }
 
 /// The context frames LINEAR and the MLP read (`max(state, action frames)` of their flat
@@ -238,7 +254,7 @@ fn request(
         "patience": a.patience,
         "prediction_steps": a.prediction_steps,
         "context": a.context,
-        "encoder_frames": a.encoder_frames,
+        "encoder_frames": encoder_frames(a),
         "stride": a.stride,
         "seed": a.seed,
         "config": extra,
@@ -492,7 +508,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             spec,
             settings,
             context: a.context,
-            encoder_frames: a.encoder_frames,
+            encoder_frames: encoder_frames(&a),
             stride: a.stride,
             seed: a.seed,
             out: a.out.clone(),

@@ -47,8 +47,6 @@ fn train_evaluate_infer_predict_round_trip() {
     let small = [
         "--context",
         "10",
-        "--encoder-frames",
-        "10",
         "--stride",
         "10",
         "--hidden",
@@ -237,8 +235,6 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
             s(&train),
             "--valid",
             s(&valid),
-            "--encoder-frames",
-            "5",
             "--out",
             s(&lin),
         ]
@@ -274,6 +270,10 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
     );
     assert!(err(&["--context", "10", "--lr", "nan"]).contains("--lr NaN"));
     assert!(err(&["--context", "10", "--epochs", "0"]).contains("--epochs 0"));
+    // The encoder option is the NRI models'; its default (50) no longer refuses a short
+    // context of a model without an encoder.
+    let e = err(&["--context", "10", "--encoder-frames", "5"]);
+    assert!(e.contains("nri-mlp and nri-rnn only"), "{e}");
     assert!(
         !lin.exists(),
         "a refused training must leave nothing behind"
@@ -446,7 +446,7 @@ fn a_model_the_memory_cannot_hold_is_an_error() {
     let d = dir.path();
     let (train, valid) = hand_sets(d, 4, 2, 30);
     let script = format!(
-        "ulimit -v 2000000 && exec '{}' train --model mlp --train '{}' --valid '{}' --context 10 --encoder-frames 10 \
+        "ulimit -v 2000000 && exec '{}' train --model mlp --train '{}' --valid '{}' --context 10 \
          --hidden 30000 --epochs 1 --out '{}'",
         env!("CARGO_BIN_EXE_smg"),
         train.display(),
@@ -478,8 +478,6 @@ fn a_refused_resume_of_an_old_training_leaves_its_settings_free() {
             "--valid",
             s(&valid),
             "--context",
-            "10",
-            "--encoder-frames",
             "10",
             "--hidden",
             "8",
@@ -521,8 +519,6 @@ fn a_refused_resume_of_an_old_training_leaves_its_settings_free() {
         s(&valid),
         "--context",
         "10",
-        "--encoder-frames",
-        "10",
         "--out",
         s(&train),
     ]);
@@ -556,8 +552,6 @@ fn a_validation_set_that_does_not_fit_the_training_set_is_named() {
         s(&other),
         "--context",
         "10",
-        "--encoder-frames",
-        "10",
         "--epochs",
         "1",
         "--hidden",
@@ -568,5 +562,67 @@ fn a_validation_set_that_does_not_fit_the_training_set_is_named() {
     assert!(
         e.contains("other-kind.smg") && e.contains("normalisation"),
         "{e}"
+    );
+}
+
+/// Training settings from `--config` that would write an untrained model (0 epochs) or
+/// diverge on purpose (a negative weight decay) are refused by name, leaving nothing behind;
+/// a short `--context` no longer meets the NRI-only `--encoder-frames` default.
+#[test]
+fn refused_training_settings_of_a_config_file_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 4, 2, 20);
+    let out = d.join("m");
+    for (json, want) in [
+        (r#"{"train": {"epochs": 0}}"#, "epochs = 0"),
+        (
+            r#"{"train": {"weight_decay": -1e-4}}"#,
+            "optimizer.weight_decay = -0.0001",
+        ),
+    ] {
+        let cfg = d.join("cfg.json");
+        std::fs::write(&cfg, json).unwrap();
+        let e = fails(&[
+            "train",
+            "--model",
+            "lstm",
+            "--train",
+            s(&train),
+            "--valid",
+            s(&valid),
+            "--context",
+            "5",
+            "--hidden",
+            "4",
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&out),
+        ]);
+        assert!(e.contains(want), "{json}: {e}");
+        assert!(!out.exists(), "a refused training left {}", out.display());
+    }
+    let ok = smg(&[
+        "train",
+        "--model",
+        "lstm",
+        "--train",
+        s(&train),
+        "--valid",
+        s(&valid),
+        "--context",
+        "5",
+        "--hidden",
+        "4",
+        "--epochs",
+        "1",
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
     );
 }

@@ -211,6 +211,14 @@ pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
 }
 
 fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
+    if cfg.epochs == 0 {
+        // nothing would be trained, and the untrained model would be written as the result
+        return Err(NnError::Config {
+            field: "epochs",
+            value: "0".into(),
+            expected: "at least 1 epoch",
+        });
+    }
     if cfg.batch_size == 0 {
         return Err(NnError::Config {
             field: "batch_size",
@@ -238,6 +246,16 @@ fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
             field: "optimizer.lr",
             value: lr.to_string(),
             expected: "a positive finite learning rate",
+        });
+    }
+    if let OptimizerConfig::Adam { weight_decay, .. } = cfg.optimizer
+        && !(weight_decay >= 0.0 && weight_decay.is_finite())
+    {
+        // a negative decay pushes every weight away from zero, growing without bound
+        return Err(NnError::Config {
+            field: "optimizer.weight_decay",
+            value: weight_decay.to_string(),
+            expected: "a finite weight decay >= 0",
         });
     }
     if let Some(c) = cfg.clip_norm

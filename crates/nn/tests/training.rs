@@ -444,6 +444,33 @@ fn config_errors() {
         weight_decay: 0.0,
     };
     assert!(train(&task, &mut store, &cfg, 0).is_err());
+    // 0 epochs wrote the untrained model as the result; a negative decay was accepted
+    let mut cfg = config(1, None);
+    cfg.epochs = 0;
+    assert!(matches!(
+        train(&task, &mut store, &cfg, 0),
+        Err(NnError::Config {
+            field: "epochs",
+            ..
+        })
+    ));
+    for wd in [-1e-4, f64::NAN, f64::INFINITY] {
+        let mut cfg = config(1, None);
+        cfg.optimizer = OptimizerConfig::Adam {
+            lr: 1e-3,
+            weight_decay: wd,
+        };
+        assert!(
+            matches!(
+                train(&task, &mut store, &cfg, 0),
+                Err(NnError::Config {
+                    field: "optimizer.weight_decay",
+                    ..
+                })
+            ),
+            "{wd}"
+        );
+    }
     let mut cfg = config(1, None);
     cfg.patience = Some(0);
     assert!(matches!(
