@@ -103,6 +103,46 @@ fn is_record(name: &str) -> bool {
         || (name.starts_with("eval-") && name.ends_with(".json"))
 }
 
+/// Checks that every record file of the cell directory `dir` (see [`is_record`]) is one of
+/// this suite (`trained.json` and `eval-*.json`: JSON objects of format
+/// [`smg_experiments::store::RECORD_FORMAT`]; `cell.json`: a JSON object); a damaged or foreign
+/// one is an error naming it, so that it is neither counted as finished nor carried.
+fn check_records(dir: &Path) -> anyhow::Result<()> {
+    for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
+        let e = e.with_context(|| format!("listing {}", dir.display()))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !is_record(&name) || !e.file_type().is_ok_and(|t| t.is_file()) {
+            continue;
+        }
+        let path = e.path();
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let value = serde_json::from_str::<serde_json::Value>(&text).ok();
+        // `cell.json` is the configuration for humans (a JSON object); the others are records
+        let ok = if name == "cell.json" {
+            value.as_ref().is_some_and(serde_json::Value::is_object)
+        } else {
+            value.as_ref().and_then(|v| v.get("format")?.as_str())
+                == Some(smg_experiments::store::RECORD_FORMAT)
+        };
+        if !ok {
+            bail!(
+                "{}: not a record of this suite (expected {})",
+                path.display(),
+                if name == "cell.json" {
+                    "the JSON object of a cell's configuration".to_string()
+                } else {
+                    format!(
+                        "a JSON object of format `{}`",
+                        smg_experiments::store::RECORD_FORMAT
+                    )
+                }
+            );
+        }
+    }
+    Ok(())
+}
+
 /// The epochs a training checkpoint records, after checking its header, length and checksum
 /// (a torn or foreign file is an error naming it).
 fn checkpoint_epoch(path: &Path) -> anyhow::Result<usize> {
@@ -139,6 +179,7 @@ pub fn describe(
         return Ok("finished".into());
     }
     if dir.join("trained.json").is_file() {
+        check_records(dir)?;
         let pending = verdict == Some(State::Unfinished) || dir.join("model").is_dir();
         return Ok(if pending {
             "trained, evaluations pending".into()
@@ -191,6 +232,7 @@ pub fn describe(
 /// How far the cell directory `dir` is.
 fn progress(dir: &Path) -> anyhow::Result<Progress> {
     if dir.join("trained.json").is_file() {
+        check_records(dir)?;
         return Ok(Progress::Finished);
     }
     let ck = dir.join("model").join(TRAIN_CHECKPOINT);
@@ -320,6 +362,13 @@ fn carry(
     if have == Progress::Nothing && there == Progress::Nothing {
         return Ok(());
     }
+    // What the source holds, as `status` says it: a trained cell that is not `authority`
+    // (the runner's verdict finished) and keeps its model still awaits evaluations.
+    let shown = if have == Progress::Finished && !authority && from.join("model").is_dir() {
+        "trained, evaluations pending".to_string()
+    } else {
+        have.to_string()
+    };
     if have == Progress::Finished && there == Progress::Finished && authority {
         let mut same = cell_files_all(&to)?.len() == files.len();
         for f in files {
@@ -351,7 +400,7 @@ fn carry(
             s.kept.push(format!("{label}: {there}, up to date"));
         } else {
             s.copied.push(format!(
-                "{label}: {have}, {} record(s) added",
+                "{label}: {shown}, {} record(s) added",
                 missing.len()
             ));
         }
@@ -359,11 +408,11 @@ fn carry(
     }
     if have <= there {
         s.kept
-            .push(format!("{label}: {there} (the source has: {have})"));
+            .push(format!("{label}: {there} (the source has: {shown})"));
         return Ok(());
     }
     mirror(&from, &to, files)?;
-    s.copied.push(format!("{label}: {have}"));
+    s.copied.push(format!("{label}: {shown}"));
     Ok(())
 }
 
@@ -571,8 +620,24 @@ mod tests {
         ck.save(path, 0x5eed).unwrap();
     }
 
+    /// A record of this suite with `body` (JSON).
+    fn rec(body: &str) -> String {
+        format!(
+            r#"{{"format": "{}", "key": "k", "body": {body}}}"#,
+            smg_experiments::store::RECORD_FORMAT
+        )
+    }
+
+    /// Writes `text`; a record file's (`cell.json`, `trained.json`, `eval-*.json`) as the
+    /// body of a record.
     fn write(path: &Path, text: &str) {
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let name = path.file_name().unwrap().to_string_lossy();
+        let text = if is_record(&name) {
+            rec(text)
+        } else {
+            text.to_string()
+        };
         std::fs::write(path, text).unwrap();
     }
 
@@ -712,6 +777,14 @@ mod tests {
         // its model, and reported as such, not as finished.
         let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
         assert_eq!(s.archived[1].2, "trained, evaluations pending");
+        // ... and so is what was copied (it said "finished")
+        assert!(
+            s.copied
+                .iter()
+                .any(|c| c == "NRI seed 0: trained, evaluations pending"),
+            "{:?}",
+            s.copied
+        );
         assert!(
             arch.path()
                 .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
@@ -843,7 +916,7 @@ mod tests {
         save(&cells, run.path(), arch.path(), false, true).unwrap();
         assert_eq!(
             std::fs::read_to_string(arch.path().join(rec)).unwrap(),
-            "{\"m\": 3}"
+            self::rec("{\"m\": 3}")
         );
         // Restore never replaces a local record, and leaves a temporary file of a write in
         // flight alone.
@@ -861,7 +934,7 @@ mod tests {
         let s = restore(arch.path(), run.path()).unwrap();
         assert_eq!(
             std::fs::read_to_string(run.path().join(rec)).unwrap(),
-            "{\"m\": 3}"
+            self::rec("{\"m\": 3}")
         );
         assert!(tmp.exists());
         assert_eq!(
@@ -1021,6 +1094,36 @@ mod tests {
         std::fs::write(dir.join("model").join(TRAIN_CHECKPOINT), b"SMGCKPT\0torn").unwrap();
         let e = format!("{:#}", describe(&dir, now, None, None).unwrap_err());
         assert!(e.contains(TRAIN_CHECKPOINT), "{e}");
+    }
+
+    /// A damaged or foreign record file is neither shown as finished nor carried: it is named.
+    #[test]
+    fn damaged_records_are_named_not_counted_as_finished() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        let now = std::time::SystemTime::now();
+        let done = run.path().join(&cells[0].rel);
+        for garbage in ["", "not json", "[]", r#"{"format": "other/v9"}"#] {
+            std::fs::write(done.join("trained.json"), garbage).unwrap();
+            let e = format!("{:#}", describe(&done, now, None, None).unwrap_err());
+            assert!(
+                e.contains("trained.json") && e.contains("not a record of this suite"),
+                "{garbage:?}: {e}"
+            );
+            let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+            assert!(
+                s.errors.len() == 1 && s.errors[0].starts_with("MLP seed 0: "),
+                "{:?}",
+                s.errors
+            );
+            assert!(
+                !arch
+                    .path()
+                    .join(&cells[0].rel)
+                    .join("trained.json")
+                    .exists()
+            );
+        }
     }
 
     #[test]

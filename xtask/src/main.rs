@@ -686,10 +686,14 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                     unplanned.len()
                 );
             }
-            let manifest = arch.join(archive::MANIFEST);
-            if let Ok(text) = std::fs::read_to_string(&manifest)
-                && let Ok(m) = serde_json::from_str::<serde_json::Value>(&text)
-            {
+            let manifest = match read_manifest(&arch.join(archive::MANIFEST)) {
+                Ok(m) => m,
+                Err(e) => {
+                    println!("{e:#}");
+                    None
+                }
+            };
+            if let Some(m) = manifest {
                 let differ = differing_code(&m, &res.code);
                 if !differ.is_empty() {
                     println!(
@@ -739,26 +743,13 @@ fn check_archive_code(
     code: &BTreeMap<String, String>,
     known: impl Fn(&str) -> bool,
 ) -> anyhow::Result<()> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => {
-            return Err(e).with_context(|| {
-                format!(
-                    "reading the archive's manifest {} (to compare its code versions; \
-                     --new-code saves without comparing)",
-                    path.display()
-                )
-            });
-        }
+    let Some(m) = read_manifest(path).context(
+        "comparing the archive's code versions with this checkout's (--new-code saves without \
+         comparing and rewrites the manifest)",
+    )?
+    else {
+        return Ok(());
     };
-    let m: serde_json::Value = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "{}: not a manifest written by `archive save` (its code versions cannot be \
-             compared; --new-code saves and rewrites it)",
-            path.display()
-        )
-    })?;
     let differ = differing_code(&m, code);
     if differ.is_empty() {
         return Ok(());
@@ -796,6 +787,33 @@ fn check_archive_code(
         path.display(),
         rev.unwrap_or("(none recorded)")
     )
+}
+
+/// Reads an archive's manifest: `None` if there is none, an error naming the file if it is not
+/// what `archive save` writes (a JSON object with the code versions under `code`).
+fn read_manifest(path: &Path) -> anyhow::Result<Option<serde_json::Value>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(e)
+                .with_context(|| format!("reading the archive's manifest {}", path.display()));
+        }
+    };
+    let not_one = || {
+        format!(
+            "{}: not a manifest written by `archive save`",
+            path.display()
+        )
+    };
+    let m: serde_json::Value = serde_json::from_str(&text).with_context(not_one)?;
+    if !m.get("code").is_some_and(serde_json::Value::is_object) {
+        bail!(
+            "{} (expected a JSON object with the code versions under `code`)",
+            not_one()
+        );
+    }
+    Ok(Some(m))
 }
 
 /// The keyed parts of `code` whose version the manifest `m` records differently (or not at all).
@@ -1042,12 +1060,17 @@ mod tests {
         write("aaaa", "dddd");
         let e = format!("{:#}", check_archive_code(&path, &code, known).unwrap_err());
         assert!(e.contains("only the build key differs"), "{e}");
-        std::fs::write(&path, "{ not json").unwrap();
-        let e = format!("{:#}", check_archive_code(&path, &code, known).unwrap_err());
-        assert!(
-            e.contains("not a manifest written by `archive save`"),
-            "{e}"
-        );
+        // Neither JSON nor a JSON object with the code versions ([] was reported as an archive
+        // of other keyed code): named as what it is.
+        for text in ["{ not json", "[]", r#"{"code": 3}"#] {
+            std::fs::write(&path, text).unwrap();
+            let e = format!("{:#}", check_archive_code(&path, &code, known).unwrap_err());
+            assert!(
+                e.contains("not a manifest written by `archive save`") && e.contains("--new-code"),
+                "{text}: {e}"
+            );
+            assert!(!e.contains("other versions"), "{text}: {e}");
+        }
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -316,8 +316,12 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
 pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> Result<RunResults> {
     let mut profile = profile.clone();
     if let Some(s) = opts.seeds {
-        if s == 0 {
-            return Err(ExpError::config("--seeds", "at least 1", 0));
+        if s == 0 || s > crate::profile::MAX_SEEDS {
+            return Err(ExpError::config(
+                "--seeds",
+                format!("1 to {}", crate::profile::MAX_SEEDS),
+                s,
+            ));
         }
         profile.seeds = s;
     }

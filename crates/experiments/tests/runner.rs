@@ -523,3 +523,27 @@ fn a_bad_extra_stops_the_run_before_any_cell_trains() {
         "no cell was started"
     );
 }
+
+/// `--seeds` out of range is named as the flag (1001 was reported as the profile's `seeds`).
+#[test]
+fn a_seed_count_out_of_range_names_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let d = data(&p);
+    for seeds in [0, smg_experiments::profile::MAX_SEEDS + 1, usize::MAX] {
+        let o = RunOptions {
+            seeds: Some(seeds),
+            ..opts(dir.path())
+        };
+        match runner::run_with_data(&p, &d, &o) {
+            Err(ExpError::Config {
+                field, expected, ..
+            }) => {
+                assert_eq!(field, "--seeds", "{seeds}");
+                assert_eq!(expected, "1 to 1000", "{seeds}");
+            }
+            other => panic!("{seeds}: {:?}", other.map(|_| ())),
+        }
+    }
+    assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+}
