@@ -574,16 +574,8 @@ fn refused_training_settings_of_a_config_file_are_named() {
     let d = dir.path();
     let (train, valid) = hand_sets(d, 4, 2, 20);
     let out = d.join("m");
-    for (json, want) in [
-        (r#"{"train": {"epochs": 0}}"#, "epochs = 0"),
-        (
-            r#"{"train": {"weight_decay": -1e-4}}"#,
-            "optimizer.weight_decay = -0.0001",
-        ),
-    ] {
-        let cfg = d.join("cfg.json");
-        std::fs::write(&cfg, json).unwrap();
-        let e = fails(&[
+    let lstm = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<&str> = vec![
             "train",
             "--model",
             "lstm",
@@ -595,34 +587,34 @@ fn refused_training_settings_of_a_config_file_are_named() {
             "5",
             "--hidden",
             "4",
-            "--config",
-            s(&cfg),
             "--out",
             s(&out),
-        ]);
+        ];
+        v.extend_from_slice(extra);
+        v.into_iter().map(str::to_string).collect()
+    };
+    for (json, want) in [
+        (r#"{"train": {"epochs": 0}}"#, "epochs = 0"),
+        (
+            r#"{"train": {"weight_decay": -1e-4}}"#,
+            "optimizer.weight_decay = -0.0001",
+        ),
+    ] {
+        let cfg = d.join("cfg.json");
+        std::fs::write(&cfg, json).unwrap();
+        let e = fails(&refs(&lstm(&["--config", s(&cfg)])));
         assert!(e.contains(want), "{json}: {e}");
         assert!(!out.exists(), "a refused training left {}", out.display());
     }
-    let ok = smg(&[
-        "train",
-        "--model",
-        "lstm",
-        "--train",
-        s(&train),
-        "--valid",
-        s(&valid),
-        "--context",
-        "5",
-        "--hidden",
-        "4",
-        "--epochs",
-        "1",
-        "--out",
-        s(&out),
-    ]);
+    let ok = smg(&refs(&lstm(&["--epochs", "1"])));
     assert!(
         ok.status.success(),
         "{}",
         String::from_utf8_lossy(&ok.stderr)
     );
+}
+
+/// The `&str`s of `v`.
+fn refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
 }
