@@ -492,7 +492,12 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         }
     }
     let before = OutBefore::look(&a.out);
-    guard_resume(&a.out, &request(&a, &settings.extra)?)?;
+    if let Err(e) = guard_resume(&a.out, &request(&a, &settings.extra)?) {
+        // e.g. the request file could not be written after --out was created: the run
+        // leaves the file system as it found it
+        before.undo(&a.out);
+        return Err(e);
+    }
     let spec = ModelSpec::new(kind, a.supervised, a.edge_types, a.prediction_steps);
     eprintln!(
         "training {} on {} ({})",
