@@ -244,6 +244,17 @@ fn inspect(a: &InspectArgs) -> Result<()> {
 }
 
 fn import(a: &ImportNpyArgs) -> Result<()> {
+    // --out replaces its file: never one of the split's own files or the normalisation source
+    let npy = smg_data::NpyPaths::new(&a.dir, &a.split, &a.suffix);
+    let mut inputs = vec![
+        ("the split's loc file", npy.loc.as_path()),
+        ("the split's vel file", npy.vel.as_path()),
+        ("the split's edges file", npy.edges.as_path()),
+    ];
+    if let Some(from) = &a.normalisation_from {
+        inputs.push(("--normalisation-from", from.as_path()));
+    }
+    crate::paths::check_output("--out", &a.out, &inputs)?;
     let opts = NpyImport {
         vel: vel_meaning(a.vel),
         infer_mask: !a.no_infer_mask,
@@ -330,6 +341,10 @@ fn export(a: &ExportNpyArgs) -> Result<()> {
                 )
             })?,
     };
+    let npy = smg_data::NpyPaths::new(&a.dir, &split, &a.suffix);
+    for out in [&npy.loc, &npy.vel, &npy.edges] {
+        crate::paths::check_output("--dir", out, &[("the input", &a.input)])?;
+    }
     let written = export_npy(&ds, &a.dir, &split, &a.suffix, &opts)
         .with_context(|| format!("cannot export {} to {}", a.input.display(), a.dir.display()))?;
     for p in written {

@@ -11,6 +11,7 @@ mod checks;
 mod data;
 mod evaluate;
 mod infer_graph;
+mod paths;
 mod predict;
 mod simulate;
 mod train;

@@ -43,19 +43,13 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
         anyhow::bail!("--horizon 0: expected at least 1");
     }
     if let Some(out) = &a.out {
-        // The CSV replaces --out whole: never the data set or a file of the model.
-        let same =
-            |p: &std::path::Path| match (std::fs::canonicalize(out), std::fs::canonicalize(p)) {
-                (Ok(o), Ok(p)) => o == p || o.starts_with(&p),
-                _ => false,
-            };
-        if same(&a.data) || same(&a.checkpoint) {
-            anyhow::bail!(
-                "--out {}: expected a file other than --data and outside --checkpoint (it would \
-                 be overwritten with the CSV)",
-                out.display()
-            );
-        }
+        // The CSV replaces --out whole: never the data set or a file of the model (also one
+        // not there yet: a new file inside --checkpoint).
+        crate::paths::check_output(
+            "--out",
+            out,
+            &[("--data", &a.data), ("--checkpoint", &a.checkpoint)],
+        )?;
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
     let data = crate::train::load_data_for(&a.data, rec.context)?;

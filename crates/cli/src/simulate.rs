@@ -129,6 +129,7 @@ fn suite(a: &SimulateArgs) -> Result<()> {
 }
 
 fn custom(a: &SimulateArgs, path: &std::path::Path) -> Result<()> {
+    crate::paths::check_output("--out", &a.out, &[("--config", path)])?;
     let mut run = HandRun::from_json_file(path)?;
     if let Some(s) = a.seed {
         run.suite.seed = s;
@@ -164,6 +165,9 @@ fn plot(a: &SimulateArgs) -> Result<()> {
             a.out.display()
         );
     }
+    if let Some(input) = &a.input {
+        crate::paths::check_output("--out", &a.out, &[("--input", input)])?;
+    }
     let sample = a.sample.unwrap_or(0);
     let (ds, k) = match &a.input {
         Some(p) => (
@@ -171,6 +175,13 @@ fn plot(a: &SimulateArgs) -> Result<()> {
             sample,
         ),
         None => {
+            let n = SetName::Trainset.samples();
+            if sample >= n {
+                bail!(
+                    "--sample {sample}: expected an index below {n} (the Trainset's samples, \
+                     simulated when there is no --input)"
+                );
+            }
             let mut cfg = SuiteConfig::default();
             if let Some(s) = a.seed {
                 cfg.seed = s;

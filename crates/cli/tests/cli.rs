@@ -212,3 +212,94 @@ fn errors_are_clear_and_do_not_panic() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("length"), "{err}");
 }
+
+/// An output that is one of the command's inputs (under another name, too) is refused and
+/// the input is left as it was: `simulate --config h.json --out h.json` replaced the
+/// description with a data set, `import-npy --out` its own loc file or normalisation source.
+#[test]
+fn an_output_that_would_replace_an_input_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let hand = d.join("h.json");
+    std::fs::write(
+        &hand,
+        r#"{"samples": 2, "suite": {"timing": {"frames": 12}}}"#,
+    )
+    .unwrap();
+    let same_hand = d.join(".").join("h.json");
+    let data = d.join("t.smg");
+    ok(&["simulate", "--config", s(&hand), "--out", s(&data)]);
+    ok(&["data", "export-npy", s(&data), "--dir", s(d)]);
+    let svg = d.join("t.svg");
+    std::fs::copy(&data, &svg).unwrap();
+    let norm = d.join("imported.smg");
+    ok(&[
+        "data",
+        "import-npy",
+        "--dir",
+        s(d),
+        "--split",
+        "t",
+        "--vel",
+        "actions",
+        "--fit-normalisation",
+        "--out",
+        s(&norm),
+    ]);
+    let import = |out: &Path, extra: &[&str]| {
+        let mut v = vec![
+            "data",
+            "import-npy",
+            "--dir",
+            s(d),
+            "--split",
+            "t",
+            "--vel",
+            "actions",
+            "--out",
+            s(out),
+        ];
+        v.extend_from_slice(extra);
+        smg(&v)
+    };
+    let before: Vec<Vec<u8>> = [&hand, &svg, &d.join("loc_t.npy"), &norm]
+        .iter()
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    let outs = [
+        smg(&["simulate", "--config", s(&hand), "--out", s(&same_hand)]),
+        smg(&["simulate", "--plot", "--input", s(&svg), "--out", s(&svg)]),
+        import(&d.join("loc_t.npy"), &[]),
+        import(&norm, &["--normalisation-from", s(&norm)]),
+    ];
+    for (out, flag) in outs
+        .iter()
+        .zip(["--config", "--input", "loc file", "--normalisation-from"])
+    {
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{flag}: {err}");
+        assert!(
+            err.contains(flag) && err.contains("the output would replace"),
+            "{flag}: {err}"
+        );
+    }
+    let after: Vec<Vec<u8>> = [&hand, &svg, &d.join("loc_t.npy"), &norm]
+        .iter()
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    assert!(before == after, "an input was changed");
+    // --sample without --input is a Trainset index: named as the flag, with the bound
+    let out = smg(&[
+        "simulate",
+        "--plot",
+        "--sample",
+        "300",
+        "--out",
+        s(&d.join("x.svg")),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--sample 300") && err.contains("below 300"),
+        "{err}"
+    );
+}

@@ -171,7 +171,9 @@ fn train_evaluate_infer_predict_round_trip() {
     // --out onto the data set or into the model: refused, both left as they were.
     let before = std::fs::read(&valid).unwrap();
     let record = nri.join("smg-model.json");
-    for target in [&valid, &record] {
+    // (a new file inside the model directory too: the check missed files not there yet)
+    let new_inside = nri.join(".").join("new.csv");
+    for target in [&valid, &record, &new_inside] {
         let e = fails(&[
             "predict",
             "--checkpoint",
@@ -184,6 +186,7 @@ fn train_evaluate_infer_predict_round_trip() {
         assert!(e.contains("--out"), "{e}");
     }
     assert_eq!(std::fs::read(&valid).unwrap(), before);
+    assert!(!nri.join("new.csv").exists());
     // Samples no longer than the context: the data is named, not "--horizon at most 0".
     let short = d.join("short.smg");
     smg_experiments::synthetic::hand_like(2, 10, 3)
