@@ -391,15 +391,24 @@ fn springs(a: &SpringsArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create output directory {}", a.out.display()))?;
     let mut normalisation = None;
-    for (split, samples, length) in [
-        (SpringsSplit::Train, a.train, a.length),
-        (SpringsSplit::Valid, a.valid, a.length),
-        (SpringsSplit::Test, a.test, a.length_test),
+    for (split, samples, length, length_flag) in [
+        (SpringsSplit::Train, a.train, a.length, "--length"),
+        (SpringsSplit::Valid, a.valid, a.length, "--length"),
+        (SpringsSplit::Test, a.test, a.length_test, "--length-test"),
     ] {
         let pb = progress_bar(a.quiet, samples as u64, split.name());
         let tick = || pb.inc(1);
         let mut ds = generate_springs(&cfg, split, samples, length, a.seed, Some(&tick))
-            .with_context(|| format!("cannot generate the {} split", split.name()))?;
+            .with_context(|| {
+                format!(
+                    "cannot generate the {0} split (--{0} {samples} samples, {length_flag} \
+                     {length} steps, --balls {1}, --sample-freq {2}, --noise-var {3:?})",
+                    split.name(),
+                    a.balls,
+                    a.sample_freq,
+                    a.noise_var
+                )
+            })?;
         pb.finish_and_clear();
         if matches!(a.format, FormatArg::Npy | FormatArg::Both) {
             let written = export_npy(&ds, &a.out, split.name(), &suffix, &NpyExport::default())

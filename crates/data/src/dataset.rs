@@ -61,8 +61,8 @@ impl Dims {
     /// Checks that every buffer of this shape is addressable (its length, in 4-byte values,
     /// neither overflows nor exceeds `isize::MAX` bytes), so that the `*_len` products above
     /// cannot wrap, and that a data set of this shape fits in the machine's memory at all
-    /// ([`memory::total_mib`](crate::memory::total_mib): RAM + swap, or the cgroup's limit; not
-    /// checked where unknown) — a failed allocation would abort the process. Call it before
+    /// ([`memory::total_mib`](crate::memory::total_mib): RAM + swap, or the cgroup's or the
+    /// address-space limit; not checked where unknown) — a failed allocation would abort the process. Call it before
     /// allocating for a shape that came from a user or a file.
     ///
     /// # Errors
@@ -77,7 +77,7 @@ impl Dims {
                 field: "dims",
                 expected: format!(
                     "a data set that fits in this machine's {have} MiB (RAM + swap, or the \
-                     cgroup's limit); this one needs {need} MiB"
+                     cgroup's or `ulimit -v` limit); this one needs {need} MiB"
                 ),
                 found: self.describe(),
             });

@@ -7,8 +7,8 @@
 //! and nothing is bounded by them. Inside a container `/proc/meminfo` shows the host's memory,
 //! hence the cgroup.
 
-/// Memory the machine can hold at all, MiB: `MemTotal + SwapTotal`, or the cgroup's limit if
-/// lower. `None` where neither can be read.
+/// Memory the machine can hold at all, MiB: `MemTotal + SwapTotal`, or the cgroup's limit or
+/// the process's address-space limit (`ulimit -v`) if lower. `None` where none can be read.
 pub fn total_mib() -> Option<u64> {
     let host = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
         Some(meminfo_mib(&t, "MemTotal:")? + meminfo_mib(&t, "SwapTotal:").unwrap_or(0))
@@ -17,7 +17,22 @@ pub fn total_mib() -> Option<u64> {
         read("/sys/fs/cgroup/memory.max")
             .or_else(|| read("/sys/fs/cgroup/memory/memory.limit_in_bytes")),
     );
-    min_known(host, cgroup)
+    let address_space = read("/proc/self/limits").and_then(|t| address_space_limit_mib(&t));
+    min_known(min_known(host, cgroup), address_space)
+}
+
+/// The soft "Max address space" limit of a `/proc/<pid>/limits` text, MiB (`None` if
+/// unlimited or absent).
+pub fn address_space_limit_mib(limits: &str) -> Option<u64> {
+    let line = limits
+        .lines()
+        .find(|l| l.starts_with("Max address space"))?;
+    let soft = line
+        .trim_start_matches("Max address space")
+        .split_whitespace()
+        .next()?;
+    let bytes: u64 = soft.parse().ok()?;
+    Some(bytes / (1024 * 1024))
 }
 
 /// Memory available to new work, MiB: `MemAvailable`, or less if the cgroup leaves less
@@ -72,6 +87,17 @@ pub fn meminfo_mib(meminfo: &str, key: &str) -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_address_space_limit_is_read_in_mib() {
+        let limits = "Limit                     Soft Limit           Hard Limit           Units\n\
+                      Max cpu time              unlimited            unlimited            seconds\n\
+                      Max address space         4096000000           unlimited            bytes\n";
+        assert_eq!(address_space_limit_mib(limits), Some(3906));
+        let unlimited = limits.replace("4096000000", "unlimited");
+        assert_eq!(address_space_limit_mib(&unlimited), None);
+        assert_eq!(address_space_limit_mib(""), None);
+    }
 
     #[test]
     fn meminfo_values_are_read_in_mib() {

@@ -49,6 +49,15 @@ pub struct SpringsConfig {
     pub noise_var: f64,
 }
 
+/// The most balls a springs trajectory may have (NRI uses 5 and 10).
+pub const MAX_BALLS: usize = 1000;
+
+/// The most simulation steps of one trajectory (NRI uses 5,000 and 10,000).
+pub const MAX_STEPS: usize = 100_000_000;
+
+/// The most `balls² · length` of one trajectory: every step visits every pair of balls.
+pub const MAX_PAIR_STEPS: u128 = 1_000_000_000_000;
+
 impl Default for SpringsConfig {
     fn default() -> Self {
         Self {
@@ -80,8 +89,31 @@ impl SpringsConfig {
                 found,
             })
         };
-        if self.balls < 2 {
-            return bad("balls", "at least 2", self.balls.to_string());
+        if !(2..=MAX_BALLS).contains(&self.balls) {
+            return bad(
+                "balls",
+                &format!("2 to {MAX_BALLS}"),
+                self.balls.to_string(),
+            );
+        }
+        if length > MAX_STEPS {
+            return bad(
+                "length",
+                &format!("at most {MAX_STEPS} steps per trajectory"),
+                length.to_string(),
+            );
+        }
+        // every step visits every ordered pair of balls
+        let pair_steps = (self.balls as u128).pow(2) * length as u128;
+        if pair_steps > MAX_PAIR_STEPS {
+            return bad(
+                "balls, length",
+                &format!(
+                    "balls² · length at most {MAX_PAIR_STEPS:e} per trajectory (about an hour \
+                     of simulation)"
+                ),
+                format!("{} balls, {length} steps", self.balls),
+            );
         }
         if self.sample_freq == 0 {
             return bad("sample_freq", "at least 1", "0".into());
@@ -351,12 +383,20 @@ pub fn generate_springs(
         for t in 0..frames {
             for b in 0..n {
                 let k = (t * n + b) * 2;
-                state.extend_from_slice(&[
+                let v = [
                     tr.loc[k] as f32,
                     tr.loc[k + 1] as f32,
                     tr.vel[k] as f32,
                     tr.vel[k + 1] as f32,
-                ]);
+                ];
+                if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                    return Err(DataError::InvalidArgument {
+                        field: "noise_var, box_size, vel_norm, max_force",
+                        expected: "values whose trajectories fit f32 (|x| < 3.4e38)".into(),
+                        found: format!("{x} at sample {i}, frame {t}, ball {b}"),
+                    });
+                }
+                state.extend_from_slice(&v);
             }
         }
         edges.extend_from_slice(&tr.edges);
@@ -387,6 +427,38 @@ pub fn generate_springs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Sizes that aborted (10^5 balls: a failed allocation), hung (2·10^4 balls, 1.8·10^19
+    /// steps) or overflowed f32 (noise 10^39) are refused naming the field.
+    #[test]
+    fn sizes_that_cannot_finish_and_values_beyond_f32_are_refused() {
+        let field_of = |cfg: &SpringsConfig, length: usize| match generate_springs(
+            cfg,
+            SpringsSplit::Train,
+            1,
+            length,
+            0,
+            None,
+        ) {
+            Err(DataError::InvalidArgument { field, .. }) => field,
+            other => panic!("{cfg:?}, {length}: {:?}", other.map(|d| d.samples())),
+        };
+        let with = |balls: usize| SpringsConfig {
+            balls,
+            ..SpringsConfig::default()
+        };
+        assert_eq!(field_of(&with(MAX_BALLS + 1), 5000), "balls");
+        assert_eq!(field_of(&with(100_000), 5000), "balls");
+        assert_eq!(field_of(&with(5), MAX_STEPS + 1), "length");
+        assert_eq!(field_of(&with(5), usize::MAX), "length");
+        assert_eq!(field_of(&with(MAX_BALLS), 2_000_000), "balls, length");
+        let noisy = SpringsConfig {
+            noise_var: 1e39,
+            ..SpringsConfig::default()
+        };
+        assert!(field_of(&noisy, 1000).starts_with("noise_var"));
+        assert!(generate_springs(&with(5), SpringsSplit::Train, 1, 1000, 0, None).is_ok());
+    }
 
     #[test]
     fn frame_counts_match_nri() {
@@ -515,10 +587,7 @@ mod tests {
         };
         assert!(matches!(
             generate_springs(&huge, SpringsSplit::Train, 1, 5000, 0, None),
-            Err(DataError::InvalidArgument {
-                field: "balls, length",
-                ..
-            })
+            Err(DataError::InvalidArgument { field: "balls", .. })
         ));
         assert!(generate_springs(&cfg, SpringsSplit::Train, 1, usize::MAX, 0, None).is_err());
         assert!(matches!(
