@@ -110,6 +110,19 @@ fn validate(c: &SpringsCheck) -> Result<()> {
         ("--hidden", c.hidden, 1),
         ("--shards", c.shards, 1),
     ])?;
+    if c.shards > c.batch_size {
+        // found only after the data were generated, as the training's `shards`
+        bail!(
+            "--shards {}: expected at most the batch size, {} {}",
+            c.shards,
+            c.batch_size,
+            if c.group_by_sample {
+                "trajectories (--group-by-sample)"
+            } else {
+                "windows"
+            }
+        );
+    }
     if let Some(h) = c.decoder_hidden
         && h == 0
     {
@@ -183,6 +196,10 @@ mod tests {
         bad(|c| c.valid = 0, "--valid 0");
         bad(|c| c.balls = 1, "--balls 1");
         bad(|c| c.shards = 0, "--shards 0");
+        bad(
+            |c| c.shards = 33,
+            "--shards 33: expected at most the batch size, 32 windows",
+        );
         bad(|c| c.decoder_hidden = Some(0), "--decoder-hidden 0");
         bad(|c| c.lr = f64::NAN, "--lr NaN");
         bad(|c| c.required_accuracy = 2.0, "--require 2");

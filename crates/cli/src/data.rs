@@ -128,15 +128,15 @@ pub struct InspectArgs {
     /// Inspect the `.npy` split `loc_/vel_/edges_{split}{suffix}.npy` in this directory instead.
     #[arg(long, conflicts_with = "input")]
     pub npy_dir: Option<PathBuf>,
-    /// With `--npy-dir`: split name.
-    #[arg(long, default_value = "train")]
-    pub split: String,
-    /// With `--npy-dir`: file name suffix.
-    #[arg(long, default_value = "")]
-    pub suffix: String,
-    /// With `--npy-dir`: what `vel_…` holds.
-    #[arg(long, value_enum, default_value_t = VelArg::Velocities)]
-    pub vel: VelArg,
+    /// With `--npy-dir`: split name [default: train].
+    #[arg(long)]
+    pub split: Option<String>,
+    /// With `--npy-dir`: file name suffix [default: none].
+    #[arg(long)]
+    pub suffix: Option<String>,
+    /// With `--npy-dir`: what `vel_…` holds [default: velocities].
+    #[arg(long, value_enum)]
+    pub vel: Option<VelArg>,
     /// Also list every sample (edge count, present nodes, configuration).
     #[arg(long)]
     pub per_sample: bool,
@@ -218,24 +218,28 @@ fn vel_meaning(v: VelArg) -> VelMeaning {
 fn inspect(a: &InspectArgs) -> Result<()> {
     let (path, ds) = match (&a.input, &a.npy_dir) {
         (Some(input), _) => {
+            // the .npy options would be silently ignored for a .smg file
+            if a.split.is_some() || a.suffix.is_some() || a.vel.is_some() {
+                bail!("--split, --suffix and --vel apply to --npy-dir only");
+            }
             let ds = Dataset::load(input)
                 .with_context(|| format!("cannot inspect {}", input.display()))?;
             (input.clone(), ds)
         }
         (None, Some(dir)) => {
             let opts = NpyImport {
-                vel: vel_meaning(a.vel),
+                vel: vel_meaning(a.vel.unwrap_or(VelArg::Velocities)),
                 ..NpyImport::default()
             };
-            let ds = import_npy(dir, &a.split, &a.suffix, &opts).with_context(|| {
+            let split = a.split.as_deref().unwrap_or("train");
+            let suffix = a.suffix.as_deref().unwrap_or("");
+            let ds = import_npy(dir, split, suffix, &opts).with_context(|| {
                 format!(
-                    "cannot inspect split `{}` (suffix `{}`) in {}",
-                    a.split,
-                    a.suffix,
+                    "cannot inspect split `{split}` (suffix `{suffix}`) in {}",
                     dir.display()
                 )
             })?;
-            (smg_data::NpyPaths::new(dir, &a.split, &a.suffix).loc, ds)
+            (smg_data::NpyPaths::new(dir, split, suffix).loc, ds)
         }
         (None, None) => bail!("give a .smg file or --npy-dir"),
     };
@@ -310,6 +314,17 @@ fn export(a: &ExportNpyArgs) -> Result<()> {
         ds = ds
             .to_original()
             .context("cannot convert to original units")?;
+    }
+    let state_dims = ds.dims().state_dims;
+    if let Some(k) = a.state_split
+        && (k == 0 || k >= state_dims)
+    {
+        bail!(
+            "--state-split {k}: expected 1 to {} ({} has {state_dims} state dims: loc gets \
+             0..K, vel the rest)",
+            state_dims.saturating_sub(1),
+            a.input.display()
+        );
     }
     let vel = match (a.vel, a.state_split) {
         (VelOut::State, Some(k)) => VelExport::StateAfter(k),

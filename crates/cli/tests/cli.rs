@@ -288,6 +288,32 @@ fn an_output_that_would_replace_an_input_is_refused() {
         .map(|p| std::fs::read(p).unwrap())
         .collect();
     assert!(before == after, "an input was changed");
+    // Options of the .npy form given for a .smg file were silently ignored; a state split
+    // was named as an internal field with a range that included its bound.
+    let out = smg(&["data", "inspect", "--split", "valid", s(&data)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--npy-dir only"),
+        "{err}"
+    );
+    for k in ["0", "3"] {
+        let out = smg(&[
+            "data",
+            "export-npy",
+            s(&data),
+            "--dir",
+            s(&d.join("split")),
+            "--vel",
+            "state",
+            "--state-split",
+            k,
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(&format!("--state-split {k}: expected 1 to 2")),
+            "{err}"
+        );
+    }
     // --sample without --input is a Trainset index: named as the flag, with the bound
     let out = smg(&[
         "simulate",

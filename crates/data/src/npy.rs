@@ -524,8 +524,12 @@ pub fn export_npy(
         VelExport::StateAfter(k) => {
             if k == 0 || k >= d.state_dims {
                 return Err(DataError::InvalidArgument {
-                    field: "vel split",
-                    expected: format!("1..{} (state has {} dims)", d.state_dims, d.state_dims),
+                    field: "state split (VelExport::StateAfter)",
+                    expected: format!(
+                        "1 to {} (loc gets state dims 0..K, vel the rest of the {})",
+                        d.state_dims.saturating_sub(1),
+                        d.state_dims
+                    ),
                     found: k.to_string(),
                 });
             }
