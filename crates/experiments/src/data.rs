@@ -134,6 +134,15 @@ impl SuiteData {
         trainset: Dataset,
         tests: BTreeMap<String, Dataset>,
     ) -> Result<Self> {
+        if let Some(n) = profile.train_samples
+            && n > trainset.samples()
+        {
+            return Err(ExpError::config(
+                "data.train_samples",
+                format!("at most the training set's {} samples", trainset.samples()),
+                n,
+            ));
+        }
         let kept = spread(trainset.samples(), profile.train_samples);
         let is_valid = |i: usize| i % profile.valid_every == profile.valid_every - 1;
         let valid_idx: Vec<usize> = (0..kept.len())

@@ -217,6 +217,15 @@ impl Profile {
         }
         if let Some(n) = self.data.train_samples {
             pos("data.train_samples", n)?;
+            let all = smg_softhand::SetName::Trainset.samples();
+            if n > all {
+                // more than the set has was silently all of it
+                return Err(ExpError::config(
+                    "data.train_samples",
+                    format!("at most the Trainset's {all} samples"),
+                    n,
+                ));
+            }
             if n < self.data.valid_every {
                 return Err(ExpError::config(
                     "data.train_samples",
@@ -292,6 +301,23 @@ impl Profile {
                 format!("at most eval_horizon = {}", p.eval_horizon),
                 p.prediction_steps,
             ));
+        }
+        // An empty sweep ran nothing and said nothing; a repeated value drew the same curve or
+        // row twice.
+        for (field, values) in [
+            ("protocol.prediction_step_sweep", &p.prediction_step_sweep),
+            ("protocol.edge_type_sweep", &p.edge_type_sweep),
+        ] {
+            if values.is_empty() {
+                return Err(ExpError::config(field, "at least one value", "[]"));
+            }
+            if let Some(i) = (1..values.len()).find(|&i| values[..i].contains(&values[i])) {
+                return Err(ExpError::config(
+                    format!("{field}[{i}]"),
+                    "distinct values",
+                    format!("{} again (in {values:?})", values[i]),
+                ));
+            }
         }
         for (i, &ps) in p.prediction_step_sweep.iter().enumerate() {
             pos(&format!("protocol.prediction_step_sweep[{i}]"), ps)?;
@@ -427,6 +453,37 @@ lr = 1e-3
             .unwrap_err()
             .to_string();
         assert!(e.contains("protocol.edge_type_patience"), "{e}");
+
+        // Accepted before and silently wrong: a sweep that runs nothing, one that draws the
+        // same row twice, more Trainset samples than the set has (it used all 300).
+        for (from, to, field) in [
+            (
+                "prediction_step_sweep = [5, 10]",
+                "prediction_step_sweep = []",
+                "`protocol.prediction_step_sweep`",
+            ),
+            (
+                "edge_type_sweep = [2, 3]",
+                "edge_type_sweep = [3, 2, 3]",
+                "`protocol.edge_type_sweep[2]`",
+            ),
+            (
+                "prediction_step_sweep = [5, 10]",
+                "prediction_step_sweep = [10, 10]",
+                "`protocol.prediction_step_sweep[1]`",
+            ),
+            (
+                "train_samples = 20",
+                "train_samples = 1000",
+                "`data.train_samples`",
+            ),
+        ] {
+            let bad = tiny_toml().replace(from, to);
+            let e = Profile::from_toml(&bad, Path::new("t.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{to}: {e}");
+        }
     }
 
     #[test]

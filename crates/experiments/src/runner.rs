@@ -301,6 +301,20 @@ impl Ui {
 /// Generates (or loads) the data and runs the experiments.
 pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
     let root = opts.out.join(&profile.name);
+    // Found only when the first data set was written (named as a data directory), or with
+    // --report-only as "no data of this profile here".
+    for dir in [&opts.out, &root] {
+        if dir.exists() && !dir.is_dir() {
+            return Err(ExpError::config(
+                "--out",
+                format!(
+                    "a directory (the run writes {}/<profile>/)",
+                    opts.out.display()
+                ),
+                format!("{} is a file", dir.display()),
+            ));
+        }
+    }
     let ui = Ui::new(opts.progress);
     let bar = ui.bar(0, "data  {bar:30.cyan} {pos}/{len} samples {msg}");
     let data = if opts.report_only {

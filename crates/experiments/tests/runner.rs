@@ -547,3 +547,26 @@ fn a_seed_count_out_of_range_names_the_flag() {
     }
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
 }
+
+/// An `--out` that is a file is named as such before any data are made.
+#[test]
+fn an_out_that_is_a_file_is_refused_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("results.txt");
+    std::fs::write(&file, "not a directory").unwrap();
+    let p = profile(20);
+    for report_only in [false, true] {
+        let o = RunOptions {
+            report_only,
+            ..opts(&file)
+        };
+        match runner::run(&p, &o) {
+            Err(ExpError::Config { field, found, .. }) => {
+                assert_eq!(field, "--out");
+                assert!(found.contains("results.txt is a file"), "{found}");
+            }
+            other => panic!("{:?}", other.map(|_| ())),
+        }
+    }
+    assert_eq!(std::fs::read(&file).unwrap(), b"not a directory");
+}
