@@ -279,6 +279,17 @@ fn import(a: &ImportNpyArgs) -> Result<()> {
     if let Some(from) = &a.normalisation_from {
         let train = Dataset::load(from)
             .with_context(|| format!("cannot read the normalisation source {}", from.display()))?;
+        if train.quantities() != ds.quantities() {
+            // its ranges are of those quantities in those units (mm statistics on cm data
+            // would normalise silently wrong)
+            bail!(
+                "--normalisation-from {}: its state quantities are {}, the imported data's {} \
+                 (names, dimensions and units must agree; see --unit)",
+                from.display(),
+                smg_data::describe_quantities(train.quantities()),
+                smg_data::describe_quantities(ds.quantities())
+            );
+        }
         let Some(norm) = train.normalisation() else {
             bail!(
                 "{} has no stored normalisation (import the training split with --fit-normalisation)",

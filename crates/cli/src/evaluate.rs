@@ -40,7 +40,7 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         anyhow::bail!("--horizon 0: expected at least 1");
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
-    let data = crate::train::load_data_for(&a.data, rec.context)?;
+    let data = crate::train::load_data_for(&a.data, &rec)?;
     let frames = data.dims().frames;
     if rec.context.saturating_add(a.horizon) > frames {
         anyhow::bail!(

@@ -39,6 +39,8 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
         );
     }
     let data = crate::train::load_data(&a.data, "--data")?;
+    standalone::check_quantities(&data, rec.quantities.as_deref())
+        .with_context(|| format!("--data {}", a.data.display()))?;
     let frames = data.dims().frames;
     if frames <= rec.context {
         anyhow::bail!(

@@ -52,7 +52,7 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
         )?;
     }
     let rec = crate::train::model_record(&a.checkpoint)?;
-    let data = crate::train::load_data_for(&a.data, rec.context)?;
+    let data = crate::train::load_data_for(&a.data, &rec)?;
     let frames = data.dims().frames;
     // The window: context frames START … START + context − 1, then HORIZON predicted ones.
     let last = a

@@ -123,10 +123,14 @@ pub fn load_data(path: &Path, flag: &str) -> anyhow::Result<Dataset> {
     Dataset::load(path).with_context(|| format!("{flag}: loading {}", path.display()))
 }
 
-/// `--data` for a model that reads `context` frames before it predicts: loaded, with at
-/// least one sample and samples longer than the context (`smg evaluate`, `smg predict`).
-pub fn load_data_for(path: &Path, context: usize) -> anyhow::Result<Dataset> {
+/// `--data` for the model of `rec`, which reads `rec.context` frames before it predicts:
+/// loaded, with the model's state quantities and units, at least one sample and samples
+/// longer than the context (`smg evaluate`, `smg predict`).
+pub fn load_data_for(path: &Path, rec: &standalone::ModelRecord) -> anyhow::Result<Dataset> {
+    let context = rec.context;
     let data = load_data(path, "--data")?;
+    standalone::check_quantities(&data, rec.quantities.as_deref())
+        .with_context(|| format!("--data {}", path.display()))?;
     if data.samples() == 0 {
         bail!("--data {}: the data set has no samples", path.display());
     }

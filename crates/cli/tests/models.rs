@@ -563,7 +563,7 @@ fn a_validation_set_that_does_not_fit_the_training_set_is_named() {
         s(&d.join("m")),
     ]);
     assert!(
-        e.contains("other-kind.smg") && e.contains("normalisation"),
+        e.contains("other-kind.smg") && e.contains("position(2, mm) + velocity(1)"),
         "{e}"
     );
 }
@@ -620,4 +620,61 @@ fn refused_training_settings_of_a_config_file_are_named() {
 /// The `&str`s of `v`.
 fn refs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
+}
+
+/// Data in another unit than the model's training data were normalised with the model's
+/// statistics and scored as if in the model's unit: refused, naming the file and both units.
+#[test]
+fn data_in_another_unit_than_the_models_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 4, 2, 30);
+    let mut parts = smg_data::Dataset::load(&valid).unwrap().into_parts();
+    parts.quantities = vec![smg_data::Quantity::new("position", 3, "cm")];
+    let cm = d.join("valid-cm.smg");
+    smg_data::Dataset::from_parts(parts)
+        .unwrap()
+        .save(&cm)
+        .unwrap();
+    let model = d.join("m");
+    let train_args = |valid: &Path, out: &Path| -> Vec<String> {
+        [
+            "train",
+            "--model",
+            "mlp",
+            "--train",
+            s(&train),
+            "--valid",
+            s(valid),
+            "--context",
+            "10",
+            "--hidden",
+            "4",
+            "--epochs",
+            "1",
+            "--out",
+            s(out),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect()
+    };
+    let e = fails(&refs(&train_args(&cm, &d.join("m-cm"))));
+    assert!(
+        e.contains("valid-cm.smg") && e.contains("position(3, cm)"),
+        "{e}"
+    );
+    let ok = smg(&refs(&train_args(&valid, &model)));
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    for cmd in ["evaluate", "predict"] {
+        let e = fails(&[cmd, "--checkpoint", s(&model), "--data", s(&cm)]);
+        assert!(
+            e.contains("--data") && e.contains("valid-cm.smg") && e.contains("position(3, mm)"),
+            "{cmd}: {e}"
+        );
+    }
 }

@@ -673,7 +673,7 @@ impl Dataset {
 }
 
 /// `position(3, mm) + velocity(3)` — for messages.
-pub(crate) fn describe_quantities(q: &[Quantity]) -> String {
+pub fn describe_quantities(q: &[Quantity]) -> String {
     q.iter()
         .map(|q| {
             if q.unit.is_empty() {

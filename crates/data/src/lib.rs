@@ -73,7 +73,7 @@ pub mod springs;
 pub mod transform;
 pub mod window;
 
-pub use dataset::{Dataset, DatasetParts, Dims, Quantity, SampleMeta, Units};
+pub use dataset::{Dataset, DatasetParts, Dims, Quantity, SampleMeta, Units, describe_quantities};
 pub use error::{DataError, Result};
 pub use model::{
     ActionShape, ActionTensor, ForecastBatch, ForecastInput, ForwardModel, FrameBlock, HoldLast,

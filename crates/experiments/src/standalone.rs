@@ -4,13 +4,14 @@
 //! A model directory holds `smg-model.json` (what was trained, on which windows, and the
 //! normalisation of its training set) and `model/` (the family's files). Data given to a
 //! trained model are normalised with the model's own statistics, so files in original units
-//! (ours or imported `.npy`) can be passed as they are.
+//! (ours or imported `.npy`) can be passed as they are; they must hold the state quantities
+//! of the model's training data in the same units ([`check_quantities`]).
 
 use std::path::{Path, PathBuf};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use smg_data::{Dataset, Normalisation, StateTensor, Units, WindowSpec};
+use smg_data::{Dataset, Normalisation, Quantity, StateTensor, Units, WindowSpec};
 
 use crate::error::{ExpError, Result};
 use crate::eval::{self, EvalMetrics};
@@ -45,6 +46,10 @@ pub struct ModelRecord {
     pub fit: FitSummary,
     /// The training and validation files.
     pub trained_on: Vec<String>,
+    /// The state quantities of its training set, with their units: data given to the model
+    /// must have the same (`None` in records written before they were kept: not checked).
+    #[serde(default)]
+    pub quantities: Option<Vec<Quantity>>,
 }
 
 /// Settings of [`train`].
@@ -66,6 +71,25 @@ pub struct TrainOptions {
     pub out: PathBuf,
     /// Draw a progress bar (only on a terminal).
     pub progress: bool,
+}
+
+/// Checks that `ds` holds the state quantities (names, dimensions and units) the model was
+/// trained on: data in another unit (`cm` for a model of `mm`) would be normalised with the
+/// model's statistics and scored in the wrong unit, silently.
+pub fn check_quantities(ds: &Dataset, expected: Option<&[Quantity]>) -> Result<()> {
+    match expected {
+        Some(q) if ds.quantities() != q => {
+            Err(ExpError::Data(smg_data::DataError::InvalidArgument {
+                field: "quantities",
+                expected: format!(
+                    "those of the model's training data, {}",
+                    smg_data::describe_quantities(q)
+                ),
+                found: smg_data::describe_quantities(ds.quantities()),
+            }))
+        }
+        _ => Ok(()),
+    }
 }
 
 fn to_model_units(ds: &Dataset, norm: &Normalisation) -> Result<Dataset> {
@@ -105,6 +129,7 @@ pub fn train(
                 .clone()
         }
     };
+    check_quantities(valid, Some(train.quantities())).map_err(file(1))?;
     let (tr, va) = (
         to_model_units(train, &norm).map_err(file(0))?,
         to_model_units(valid, &norm).map_err(file(1))?,
@@ -158,6 +183,7 @@ pub fn train(
         params: model.num_params(),
         fit,
         trained_on: files.iter().map(|p| p.display().to_string()).collect(),
+        quantities: Some(train.quantities().to_vec()),
     };
     store::write_record(&opts.out.join(MODEL_RECORD), MODEL_FORMAT, &rec)?;
     Ok(rec)
@@ -189,6 +215,7 @@ pub fn windows(rec: &ModelRecord, horizon: usize, stride: usize) -> WindowSpec {
 /// Evaluates a model directory on `data` (any units) through the suite's evaluation path.
 pub fn evaluate(dir: &Path, data: &Dataset, horizon: usize, stride: usize) -> Result<EvalMetrics> {
     let (rec, model) = load(dir)?;
+    check_quantities(data, rec.quantities.as_deref())?;
     let ds = to_model_units(data, &rec.normalisation)?;
     let ds = registry::eval_data(&rec.spec, &ds)?;
     // Original units² only when the state is one quantity: the MSE averages every state
@@ -214,6 +241,7 @@ pub fn infer_graph(
     sample: usize,
 ) -> Result<registry::EdgeProbabilities> {
     let (rec, model) = load(dir)?;
+    check_quantities(data, rec.quantities.as_deref())?;
     let ds = to_model_units(data, &rec.normalisation)?;
     let ds = registry::eval_data(&rec.spec, &ds)?;
     check_sample(&ds, sample)?;
@@ -251,6 +279,7 @@ pub fn predict(
     horizon: usize,
 ) -> Result<(StateTensor, StateTensor)> {
     let (rec, model) = load(dir)?;
+    check_quantities(data, rec.quantities.as_deref())?;
     let ds = to_model_units(data, &rec.normalisation)?;
     let ds = registry::eval_data(&rec.spec, &ds)?;
     check_sample(&ds, sample)?;
