@@ -35,11 +35,12 @@ impl MessageAct {
     #[inline]
     fn apply<T: Scalar>(self, x: T) -> T {
         match self {
+            // NaN passes through (as PyTorch's ReLU); identical to `max(x, 0)` otherwise
             MessageAct::Relu => {
-                if x > T::ZERO {
-                    x
-                } else {
+                if x <= T::ZERO {
                     T::ZERO
+                } else {
+                    x
                 }
             }
             MessageAct::Tanh => x.tanh(),

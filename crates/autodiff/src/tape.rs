@@ -648,9 +648,10 @@ impl<T: Scalar> Tape<T> {
         self.unary(a, Op::Shift, move |x| x + s)
     }
 
-    /// `max(a, 0)`.
+    /// `max(a, 0)`; NaN stays NaN (as PyTorch's ReLU: a NaN input used to become a
+    /// plausible 0).
     pub fn relu(&mut self, a: Var) -> Var {
-        self.unary(a, Op::Relu, |x| if x > T::ZERO { x } else { T::ZERO })
+        self.unary(a, Op::Relu, |x| if x <= T::ZERO { T::ZERO } else { x })
     }
 
     /// ELU: `a` where positive, `alpha·(e^a − 1)` elsewhere (PyTorch's default `alpha = 1`).

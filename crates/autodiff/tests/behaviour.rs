@@ -387,3 +387,14 @@ fn fast_f32_exp_and_tanh_are_accurate() {
     assert_eq!(tanh_f32(1e4), 1.0);
     assert_eq!(tanh_f32(-1e4), -1.0);
 }
+
+#[test]
+fn relu_keeps_nan_and_zeroes_the_rest_as_max() {
+    let mut t = Tape::<f32>::new();
+    let a = t.constant(Mat::from_fn(1, 4, |_, j| [f32::NAN, -1.0, -0.0, 2.5][j]));
+    let r = t.relu(a);
+    let v = t.value(r);
+    assert!(v[(0, 0)].is_nan());
+    assert_eq!((v[(0, 1)], v[(0, 2)], v[(0, 3)]), (0.0, 0.0, 2.5));
+    assert!(v[(0, 2)].is_sign_positive());
+}

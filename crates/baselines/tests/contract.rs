@@ -309,3 +309,47 @@ fn data_without_actions_work_for_every_model() {
         batch.input.check_prediction(m.name(), &p).unwrap();
     }
 }
+
+/// Inputs a caller controls that went through as plausible predictions (a NaN became ReLU's
+/// 0), aborted the process (a 2^36-step horizon without actions) or indexed out of range (a
+/// 2^62-frame context whose product wrapped) are refused by `ForecastInput::validate`, which
+/// every model calls first.
+#[test]
+fn non_finite_inputs_huge_horizons_and_wrapping_shapes_are_errors() {
+    let input = hand_input(10, 3);
+    let mut nan_state = input.clone();
+    nan_state.context.state.data[5] = f32::NAN;
+    let mut nan_action = input.clone();
+    nan_action.step_actions.data[1] = f32::INFINITY;
+    for (bad, field) in [(nan_state, "context.state"), (nan_action, "step_actions")] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains(field) && e.contains("non-finite"), "{e}");
+        for model in models() {
+            let e = model.predict(&bad).unwrap_err().to_string();
+            assert!(e.contains("non-finite"), "{}: {e}", model.name());
+        }
+        assert!(smg_data::HoldLast.predict(&bad).is_err());
+    }
+    // A NaN at an absent node is not read by any model: fine.
+    let mut absent = input.clone();
+    absent.mask[0] = false;
+    absent.context.state.at_mut(0, 0, 0)[0] = f32::NAN;
+    absent.validate().unwrap();
+    // No actions: nothing backs the horizon with data.
+    let mut long = input.clone();
+    long.context.actions.shape.dims = 0;
+    long.context.actions.data.clear();
+    long.step_actions.shape.dims = 0;
+    long.step_actions.shape.frames = 1 << 36;
+    long.step_actions.data.clear();
+    let e = long.validate().unwrap_err().to_string();
+    assert!(e.contains("step_actions") && e.contains("MiB"), "{e}");
+    let mut wrapping = long.clone();
+    wrapping.step_actions.shape.frames = 1;
+    wrapping.context.state.shape.frames = 1 << 62;
+    wrapping.context.state.data.clear();
+    wrapping.context.actions.shape.frames = 1 << 62;
+    let e = wrapping.validate().unwrap_err().to_string();
+    assert!(e.contains("overflowing"), "{e}");
+    assert!(smg_data::HoldLast.predict(&wrapping).is_err());
+}

@@ -41,9 +41,17 @@ pub struct StateShape {
 }
 
 impl StateShape {
-    /// Number of values, `B·frames·N·Ds`.
+    /// Number of values, `B·frames·N·Ds` (see [`StateShape::checked_len`] for a shape that
+    /// came from a caller).
     pub fn len(&self) -> usize {
         self.batch * self.frames * self.nodes * self.dims
+    }
+    /// Number of values, `None` if the product overflows.
+    pub fn checked_len(&self) -> Option<usize> {
+        self.batch
+            .checked_mul(self.frames)?
+            .checked_mul(self.nodes)?
+            .checked_mul(self.dims)
     }
     /// Whether the tensor holds no values.
     pub fn is_empty(&self) -> bool {
@@ -70,6 +78,10 @@ impl ActionShape {
     /// Number of values, `B·frames·F`.
     pub fn len(&self) -> usize {
         self.batch * self.frames * self.dims
+    }
+    /// Number of values, `None` if the product overflows.
+    pub fn checked_len(&self) -> Option<usize> {
+        self.batch.checked_mul(self.frames)?.checked_mul(self.dims)
     }
     /// Whether the tensor holds no values.
     pub fn is_empty(&self) -> bool {
@@ -239,6 +251,26 @@ impl ForecastInput {
                 found,
             })
         };
+        // Shapes are the caller's: their products must not wrap (a 2^62-frame context with
+        // no values passed as consistent, then indexed out of range).
+        let shapes = [
+            ("context.state", s.checked_len()),
+            ("context.actions", a.checked_len()),
+            ("step_actions", p.checked_len()),
+            (
+                "prediction [B, H, N, Ds]",
+                self.prediction_shape().checked_len(),
+            ),
+        ];
+        for (field, len) in shapes {
+            if len.is_none() {
+                return shape_err(
+                    field,
+                    "a shape whose number of values fits in 64 bits".into(),
+                    "an overflowing product".into(),
+                );
+            }
+        }
         if self.context.state.data.len() != s.len() {
             return shape_err(
                 "context.state",
@@ -270,6 +302,19 @@ impl ForecastInput {
         }
         if p.frames == 0 {
             return shape_err("step_actions", "horizon H ≥ 1".into(), "H = 0".into());
+        }
+        // Without actions (F = 0) nothing backs the horizon with data: its prediction must
+        // fit in memory before any model allocates it (2^36 steps aborted every model).
+        let want = self.prediction_shape();
+        let need_mib = want.len() as u64 * 4 / (1 << 20);
+        if let Some(have) = crate::memory::total_mib()
+            && need_mib > have
+        {
+            return shape_err(
+                "step_actions",
+                format!("a horizon whose prediction fits in this machine's {have} MiB"),
+                format!("H = {} ({need_mib} MiB of predictions)", want.frames),
+            );
         }
         if self.mask.len() != s.batch * s.nodes {
             return shape_err(
@@ -312,6 +357,62 @@ impl ForecastInput {
                 format!("[B={}, N={}, N={}]", s.batch, s.nodes, s.nodes),
                 format!("{} values", edges.len()),
             );
+        }
+        self.check_finite()
+    }
+
+    /// Every input value a model reads is finite: states at present nodes, all actions (a NaN
+    /// went through some models as a plausible-looking prediction).
+    fn check_finite(&self) -> Result<(), ModelError> {
+        let s = self.context.state.shape;
+        let nan = |field: &'static str, at: String| {
+            Err(ModelError::Shape {
+                field,
+                expected: "finite values (at present nodes)".into(),
+                found: format!("a non-finite value at {at}"),
+            })
+        };
+        let present_finite = |field: &'static str, t: &StateTensor| {
+            let sh = t.shape;
+            for b in 0..sh.batch {
+                for f in 0..sh.frames {
+                    for n in 0..sh.nodes {
+                        if self.mask[b * s.nodes + n]
+                            && t.at(b, f, n).iter().any(|x| !x.is_finite())
+                        {
+                            return nan(field, format!("batch item {b}, frame {f}, node {n}"));
+                        }
+                    }
+                }
+            }
+            Ok(())
+        };
+        let all_finite = |field: &'static str, t: &ActionTensor| match t
+            .data
+            .iter()
+            .position(|x| !x.is_finite())
+        {
+            Some(i) => {
+                let per_item = (t.shape.frames * t.shape.dims).max(1);
+                let dims = t.shape.dims.max(1);
+                nan(
+                    field,
+                    format!(
+                        "batch item {}, frame {}, dim {}",
+                        i / per_item,
+                        i % per_item / dims,
+                        i % dims
+                    ),
+                )
+            }
+            None => Ok(()),
+        };
+        present_finite("context.state", &self.context.state)?;
+        all_finite("context.actions", &self.context.actions)?;
+        all_finite("step_actions", &self.step_actions)?;
+        if let Some(enc) = &self.encoder {
+            present_finite("encoder.state", &enc.state)?;
+            all_finite("encoder.actions", &enc.actions)?;
         }
         Ok(())
     }
