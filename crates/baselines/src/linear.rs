@@ -447,6 +447,16 @@ impl NormalEquations {
             }
         }
         let rows: usize = patterns.values().map(|p| p.2).sum();
+        if rows == 0 {
+            // the closed form of nothing is W = 0: refused as the other families refuse an
+            // empty training set
+            return Err(config(
+                "training transitions",
+                0,
+                "at least one one-step transition with a present node (the training set has \
+                 no sample long enough for the input frames, or no present node)",
+            ));
+        }
         let all_full = patterns.keys().all(|m| m.iter().all(|&p| p));
         let mut groups = Vec::new();
         if all_full {
@@ -484,6 +494,13 @@ impl NormalEquations {
                     r,
                 });
             }
+        }
+        if groups.is_empty() {
+            return Err(config(
+                "training transitions",
+                rows,
+                "at least one present node (every node of the training set is absent)",
+            ));
         }
         Ok(Self {
             groups,

@@ -140,3 +140,23 @@ fn rejects_too_short_contexts_and_wrong_shapes() {
     };
     assert!(LinearModel::fit(&data, &data, &bad, &FitOptions::default()).is_err());
 }
+
+/// A training set with no transition, or with every node absent, gave W = 0 as a "fitted"
+/// model (every ridge scoring the same); the other families refuse an empty training set.
+#[test]
+fn a_training_set_without_transitions_or_present_nodes_is_refused() {
+    let data = common::integrator(4, 20, 2, 1);
+    let empty = data.select(&[]).unwrap();
+    let e = LinearModel::fit(&empty, &data, &cfg(1, 1), &FitOptions::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("training transitions"), "{e}");
+    let all = (0..4).collect::<Vec<_>>();
+    let absent = common::mask_nodes_in(&data, &all, &[0, 1]);
+    let e = LinearModel::fit(&absent, &data, &cfg(1, 1), &FitOptions::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("training transitions"), "{e}");
+}
