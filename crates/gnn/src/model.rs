@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use smg_autodiff::{Scalar, Var};
-use smg_data::{ForecastInput, ForwardModel, ModelError, StateShape, StateTensor};
+use smg_data::{ForecastInput, ForwardModel, ModelError, StateShape, StateTensor, Units};
 use smg_nn::{Checkpoint, Mode, ParamStore, Session, architecture_hash, checkpoint};
 
 use crate::config::{AggNorm, DecoderKind, NriConfig, Supervision};
@@ -56,6 +56,10 @@ pub struct Nri {
     pub encoder: MlpEncoder,
     /// The decoder (`None` for [`Supervision::EncoderOnly`]).
     pub decoder: Option<Decoder>,
+    /// The units of the data it was trained on (set by [`crate::fit`]): inputs in other
+    /// units are refused. `None` (a model built by [`Nri::new`], or saved before the units
+    /// were kept): not checked.
+    pub units: Option<Units>,
 }
 
 /// Edge-type probabilities inferred for a batch.
@@ -273,6 +277,7 @@ impl Nri {
             store,
             encoder,
             decoder,
+            units: None,
         })
     }
 
@@ -313,6 +318,19 @@ impl Nri {
                     "{} action dims, model {}",
                     input.action_dims(),
                     self.dims.action_dims
+                ),
+            ));
+        }
+        if let Some(u) = self.units
+            && input.units != u
+        {
+            // a model of normalised data predicted on original units as if normalised
+            return Err(unsupported(
+                name,
+                format!(
+                    "units: trained in {} units, input in {}",
+                    u.as_str(),
+                    input.units.as_str()
                 ),
             ));
         }
@@ -425,7 +443,13 @@ impl Nri {
                     .collect()
             }
         };
-        let labels = match &input.edges {
+        // Ground-truth edges are read by the supervised variants only: an unsupervised model
+        // ignores them (the contract), whatever types they hold.
+        let edges = match self.config.supervision {
+            Supervision::Unsupervised => None,
+            Supervision::Supervised | Supervision::EncoderOnly => input.edges.as_ref(),
+        };
+        let labels = match edges {
             None => None,
             Some(e) => {
                 let ne = num_edges(n);
@@ -824,6 +848,7 @@ impl Nri {
             format: MODEL_FORMAT.to_string(),
             config: self.config.clone(),
             dims: self.dims,
+            units: self.units,
         };
         let json = serde_json::to_vec_pretty(&meta).map_err(|e| GnnError::File {
             path: dir.join("model.json"),
@@ -853,6 +878,7 @@ impl Nri {
             });
         }
         let mut model = Nri::new(meta.config, meta.dims)?;
+        model.units = meta.units;
         let wpath = dir.join("weights.smgckpt");
         let ck = Checkpoint::load(&wpath, model.arch_hash())?;
         checkpoint::restore(&mut model.store, &ck.tensors, &wpath)?;
@@ -915,6 +941,9 @@ struct ModelFile {
     format: String,
     config: NriConfig,
     dims: NriDims,
+    /// Absent in files written before the units were kept.
+    #[serde(default)]
+    units: Option<Units>,
 }
 
 /// One-hot constant of the column-wise argmax of `v`.

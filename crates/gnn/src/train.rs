@@ -240,6 +240,14 @@ fn fit_impl(
             d.nodes, d.state_dims, d.action_dims, v.nodes, v.state_dims, v.action_dims
         )));
     }
+    if train.units() != valid.units() {
+        // the validation loss (and the best epoch chosen by it) would be in other units
+        return Err(GnnError::Data(format!(
+            "training set in {} units, validation set in {}: both must be in the same",
+            train.units().as_str(),
+            valid.units().as_str()
+        )));
+    }
     if cfg.model.supervision != Supervision::Unsupervised
         && (train.edges().is_none() || valid.edges().is_none())
     {
@@ -287,6 +295,7 @@ fn fit_impl(
         smg_nn::train_sharded(&task, &mut store, &cfg.train, arch, cfg.model.batch_shards)?
     };
     model.store = store;
+    model.units = Some(train.units());
     Ok((model, report))
 }
 

@@ -965,3 +965,62 @@ fn training_refuses_samples_without_a_graph() {
     let train = make(smg_data::springs::SpringsSplit::Train);
     assert!(smg_gnn::fit(&train, &valid, &cfg).is_ok());
 }
+
+/// The units of the training data travel with the model: a validation set in other units was
+/// scored (and the best epoch chosen) in those; inputs in original units to a model of
+/// normalised data were predicted as if normalised. An unsupervised model ignores the types
+/// of ground-truth edges (the contract); a K = 3 one refused types ≥ 3.
+#[test]
+fn units_are_kept_and_checked_and_unsupervised_models_ignore_edges() {
+    let springs = smg_data::springs::SpringsConfig::default();
+    let make =
+        |split| smg_data::springs::generate_springs(&springs, split, 3, 2100, 7, None).unwrap();
+    let mut train = make(smg_data::springs::SpringsSplit::Train);
+    train.fit_normalisation().unwrap();
+    let norm = train.normalisation().cloned();
+    let train = train.to_normalised().unwrap();
+    let mut valid = make(smg_data::springs::SpringsSplit::Valid);
+    valid.set_normalisation(norm).unwrap();
+    let cfg = smg_gnn::NriTrainConfig {
+        model: tiny(DecoderKind::Mlp, Supervision::Unsupervised, 3, false),
+        encoder_frames: 10,
+        context: 1,
+        prediction_steps: 2,
+        train: smg_nn::TrainConfig {
+            epochs: 1,
+            batch_size: 1,
+            ..smg_nn::TrainConfig::default()
+        },
+        ..Default::default()
+    };
+    let e = smg_gnn::fit(&train, &valid, &cfg).map(|_| ()).unwrap_err();
+    assert!(e.to_string().contains("validation set in original"), "{e}");
+    let valid = valid.to_normalised().unwrap();
+    let (model, _) = smg_gnn::fit(&train, &valid, &cfg).unwrap();
+    assert_eq!(model.units, Some(smg_data::Units::Normalised));
+    let spec = smg_data::WindowSpec {
+        encoder: Some(smg_data::FrameRange::new(0, 10)),
+        ..smg_data::WindowSpec::new(1, 2)
+    };
+    let batch = valid
+        .forecast_batch(&spec, &spec.windows(&valid).unwrap()[..1])
+        .unwrap();
+    model.predict(&batch.input).unwrap();
+    let mut original = batch.input.clone();
+    original.units = smg_data::Units::Original;
+    let e = model.predict(&original).unwrap_err().to_string();
+    assert!(e.contains("units"), "{e}");
+    assert!(model.infer_graph(&original).is_err());
+    // kept by save and load
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    let loaded = smg_gnn::Nri::load(dir.path()).unwrap();
+    assert_eq!(loaded.units, model.units);
+    // edge types beyond K in the input: ignored by the unsupervised model
+    let mut typed = batch.input.clone();
+    if let Some(e) = typed.edges.as_mut() {
+        e.iter_mut().filter(|x| **x != 0).for_each(|x| *x = 5);
+    }
+    assert!(typed.edges.is_some());
+    model.predict(&typed).unwrap();
+}
