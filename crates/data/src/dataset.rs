@@ -581,6 +581,20 @@ impl Dataset {
     /// A new data set with the samples `indices` (in that order, repeats allowed).
     pub fn select(&self, indices: &[usize]) -> Result<Dataset> {
         let d = self.dims;
+        // Indices and the selection's size first: the buffers are reserved for it at once
+        // (10^5 copies of a large sample aborted on a failed allocation).
+        if let Some(&s) = indices.iter().find(|&&s| s >= d.samples) {
+            return Err(DataError::IndexOutOfRange {
+                field: "sample",
+                index: s,
+                len: d.samples,
+            });
+        }
+        Dims {
+            samples: indices.len(),
+            ..d
+        }
+        .check_buffers()?;
         let mut parts = DatasetParts {
             dims: Dims {
                 samples: indices.len(),
@@ -596,13 +610,6 @@ impl Dataset {
             units: self.units,
         };
         for &s in indices {
-            if s >= d.samples {
-                return Err(DataError::IndexOutOfRange {
-                    field: "sample",
-                    index: s,
-                    len: d.samples,
-                });
-            }
             parts.state.extend_from_slice(self.sample_state(s));
             parts.actions.extend_from_slice(self.sample_actions(s));
             if let (Some(dst), Some(src)) = (parts.edges.as_mut(), self.sample_edges(s)) {
@@ -930,6 +937,21 @@ mod tests {
         assert!(matches!(
             ds.select(&[2]),
             Err(DataError::IndexOutOfRange { index: 2, .. })
+        ));
+        // a selection far larger than memory is refused before its buffers are reserved
+        let mut big = small();
+        let per = 2_000_000 / big.dims.samples;
+        big.dims.frames = per / (big.dims.nodes * big.dims.state_dims);
+        big.state = vec![0.0; big.dims.state_len()];
+        big.actions = vec![0.0; big.dims.actions_len()];
+        let big = Dataset::from_parts(big).unwrap();
+        assert!(matches!(
+            big.select(&vec![0; 1 << 26]),
+            Err(DataError::InvalidArgument { field: "dims", .. })
+        ));
+        assert!(matches!(
+            big.select(&vec![7; 1 << 26]),
+            Err(DataError::IndexOutOfRange { index: 7, .. })
         ));
         let mut p = small();
         p.edges = None;
