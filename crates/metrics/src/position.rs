@@ -216,7 +216,10 @@ pub fn step_errors(view: &PredictionView<'_>) -> Result<StepErrors> {
 /// are pooled, not per-batch means).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepAccumulator {
+    horizon: usize,
     dims: usize,
+    /// Allocated by the first [`StepAccumulator::add`], whose view backs the horizon with
+    /// data (a caller's horizon alone, 2^40, asked for terabytes).
     sse: Vec<f64>,
     count: usize,
 }
@@ -225,8 +228,9 @@ impl StepAccumulator {
     /// An empty accumulator for batches with `horizon` predicted steps and `dims` coordinates.
     pub fn new(horizon: usize, dims: usize) -> Self {
         Self {
+            horizon,
             dims,
-            sse: vec![0.0; horizon],
+            sse: Vec::new(),
             count: 0,
         }
     }
@@ -234,8 +238,11 @@ impl StepAccumulator {
     /// Adds the squared errors of every valid node of `view`.
     pub fn add(&mut self, view: &PredictionView<'_>) -> Result<()> {
         view.validate()?;
-        check_same("horizon", self.sse.len(), view.horizon)?;
+        check_same("horizon", self.horizon, view.horizon)?;
         check_same("dims", self.dims, view.dims)?;
+        if self.sse.is_empty() {
+            self.sse = vec![0.0; self.horizon];
+        }
         let d = view.dims;
         for b in 0..view.batch {
             for n in 0..view.nodes {
@@ -441,6 +448,7 @@ pub fn mse_dist_over(
 /// the result equals that of one big view).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DistAccumulator {
+    horizon: usize,
     dims: usize,
     position_dims: usize,
     min_travel: f64,
@@ -481,11 +489,12 @@ impl DistAccumulator {
             });
         }
         Ok(Self {
+            horizon,
             dims,
             position_dims,
             min_travel,
-            sum: vec![0.0; horizon],
-            included: vec![0; horizon],
+            sum: Vec::new(),
+            included: Vec::new(),
             valid: 0,
         })
     }
@@ -493,8 +502,13 @@ impl DistAccumulator {
     /// Adds every valid node of `view`; `last_context` is `[B, N, D]` (see [`mse_dist`]).
     pub fn add(&mut self, view: &PredictionView<'_>, last_context: &[f32]) -> Result<()> {
         view.validate()?;
-        check_same("horizon", self.sum.len(), view.horizon)?;
+        check_same("horizon", self.horizon, view.horizon)?;
         check_same("dims", self.dims, view.dims)?;
+        if self.sum.is_empty() {
+            // allocated once a view backs the horizon with data (see StepAccumulator)
+            self.sum = vec![0.0; self.horizon];
+            self.included = vec![0; self.horizon];
+        }
         check_len(
             "last_context",
             last_context.len(),
@@ -798,6 +812,14 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_typed_errors() {
+        // Horizons no data back: errors, not a capacity-overflow panic or an aborted
+        // allocation of terabytes before the view was checked.
+        for horizon in [usize::MAX, 1 << 40] {
+            let v = PredictionView::new(&[], &[], 1, horizon, 2, 2);
+            assert!(step_errors(&v).is_err());
+            assert!(mse_dist(&v, &[0.0; 4], DEFAULT_MIN_TRAVEL).is_err());
+            assert!(StepAccumulator::new(horizon, 2).add(&v).is_err());
+        }
         let a = [0.0f32; 6];
         let v = PredictionView::new(&a, &a[..5], 1, 2, 3, 1);
         assert!(matches!(
