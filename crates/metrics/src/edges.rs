@@ -294,38 +294,68 @@ pub struct Confusion {
 }
 
 impl Confusion {
-    /// An empty `K × K` matrix.
+    /// An empty `K × K` matrix (no counts at all if `K²` overflows: nothing can then be
+    /// added, and [`EdgeMetrics::from_confusions`] refuses it).
     pub fn new(num_types: usize) -> Self {
         Self {
             num_types,
-            counts: vec![0; num_types * num_types],
+            counts: vec![0; num_types.checked_mul(num_types).unwrap_or(0)],
         }
+    }
+
+    /// Checks the invariant a deserialised or hand-built matrix may break: `K²` counts.
+    pub fn validate(&self) -> Result<()> {
+        let want = self.num_types.checked_mul(self.num_types);
+        if want != Some(self.counts.len()) {
+            return Err(MetricsError::LengthMismatch {
+                field: "confusion counts",
+                shape: format!("[K={0}, K={0}]", self.num_types),
+                expected: want.unwrap_or(usize::MAX),
+                found: self.counts.len(),
+            });
+        }
+        Ok(())
     }
 
     /// Counts one edge. Labels must be below `num_types` (checked by [`EdgeView::validate`]);
     /// out-of-range labels are ignored.
     pub fn add(&mut self, truth: usize, pred: usize) {
-        if truth < self.num_types && pred < self.num_types {
-            self.counts[truth * self.num_types + pred] += 1;
+        if truth < self.num_types
+            && pred < self.num_types
+            && let Some(c) = self.counts.get_mut(truth * self.num_types + pred)
+        {
+            *c += 1;
         }
     }
 
     /// Count of edges of true type `t` predicted as `p` (0 if out of range).
     pub fn get(&self, truth: usize, pred: usize) -> u64 {
         if truth < self.num_types && pred < self.num_types {
-            self.counts[truth * self.num_types + pred]
+            self.counts
+                .get(truth * self.num_types + pred)
+                .copied()
+                .unwrap_or(0)
         } else {
             0
         }
     }
 
-    /// Adds `other`'s counts (same `K` required; otherwise nothing is added).
-    pub fn merge(&mut self, other: &Confusion) {
-        if other.num_types == self.num_types {
-            for (a, b) in self.counts.iter_mut().zip(&other.counts) {
-                *a += b;
-            }
+    /// Adds `other`'s counts; a matrix of another `K` (or of the wrong length) is an error
+    /// (it used to add nothing, silently).
+    pub fn merge(&mut self, other: &Confusion) -> Result<()> {
+        if other.num_types != self.num_types {
+            return Err(MetricsError::Mismatch {
+                what: "num_types",
+                expected: self.num_types,
+                found: other.num_types,
+            });
         }
+        self.validate()?;
+        other.validate()?;
+        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+            *a += b;
+        }
+        Ok(())
     }
 
     /// Number of counted edges.
@@ -345,8 +375,10 @@ impl Confusion {
         let mut out = Confusion::new(k);
         for t in 0..k {
             for (p, &q) in perm.iter().enumerate().take(k) {
-                if q < k {
-                    out.counts[t * k + q] += self.get(t, p);
+                if q < k
+                    && let Some(c) = out.counts.get_mut(t * k + q)
+                {
+                    *c += self.get(t, p);
                 }
             }
         }
@@ -471,26 +503,39 @@ pub struct LabelledScores {
 }
 
 impl LabelledScores {
-    /// Scores of `per_sample` confusions after relabelling by `permutation`.
-    pub fn under(per_sample: &[Confusion], num_types: usize, permutation: &[usize]) -> Self {
+    /// Scores of `per_sample` confusions after relabelling by `permutation`, which must be a
+    /// permutation of `0..num_types` (anything else merged or dropped classes, silently).
+    pub fn under(
+        per_sample: &[Confusion],
+        num_types: usize,
+        permutation: &[usize],
+    ) -> Result<Self> {
+        let mut sorted = permutation.to_vec();
+        sorted.sort_unstable();
+        if sorted.len() != num_types || sorted.iter().enumerate().any(|(i, &p)| i != p) {
+            return Err(MetricsError::InvalidParameter {
+                name: "permutation",
+                reason: format!("need a permutation of 0..{num_types}, found {permutation:?}"),
+            });
+        }
         let permuted: Vec<Confusion> = per_sample.iter().map(|c| c.permuted(permutation)).collect();
-        let pooled = pool(&permuted, num_types);
+        let pooled = pool(&permuted, num_types)?;
         let per_sample: Vec<EdgeScores> = permuted.iter().map(Confusion::scores).collect();
-        Self {
+        Ok(Self {
             permutation: permutation.to_vec(),
             sample_mean: MeanScores::of(&per_sample),
             pooled: pooled.scores(),
             per_sample,
-        }
+        })
     }
 }
 
-fn pool(confusions: &[Confusion], num_types: usize) -> Confusion {
+fn pool(confusions: &[Confusion], num_types: usize) -> Result<Confusion> {
     let mut pooled = Confusion::new(num_types);
     for c in confusions {
-        pooled.merge(c);
+        pooled.merge(c)?;
     }
-    pooled
+    Ok(pooled)
 }
 
 /// Fixed-label and permutation-invariant connectivity scores of one evaluation.
@@ -530,12 +575,15 @@ impl EdgeMetrics {
                 found: c.num_types,
             });
         }
-        let perm = best_permutation(&pool(per_sample, num_types))?;
+        for c in per_sample {
+            c.validate()?;
+        }
+        let perm = best_permutation(&pool(per_sample, num_types)?)?;
         let identity: Vec<usize> = (0..num_types).collect();
         Ok(Self {
             num_types,
-            fixed: LabelledScores::under(per_sample, num_types, &identity),
-            best_permutation: LabelledScores::under(per_sample, num_types, &perm),
+            fixed: LabelledScores::under(per_sample, num_types, &identity)?,
+            best_permutation: LabelledScores::under(per_sample, num_types, &perm)?,
         })
     }
 }
@@ -546,11 +594,7 @@ pub fn fixed_label_scores<P: Copy + Into<usize>, G: Copy + Into<usize>>(
 ) -> Result<LabelledScores> {
     let confusions = view.confusions()?;
     let identity: Vec<usize> = (0..view.num_types).collect();
-    Ok(LabelledScores::under(
-        &confusions,
-        view.num_types,
-        &identity,
-    ))
+    LabelledScores::under(&confusions, view.num_types, &identity)
 }
 
 /// The permutation `π` of `0..K` maximising the number of correct labels of
@@ -607,6 +651,36 @@ fn next_permutation(v: &mut [usize]) -> bool {
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
+
+    /// A confusion matrix is public data (built by hand, read from JSON): one that breaks its
+    /// `K²` invariant, of another `K`, or a relabelling that is no permutation, is an error
+    /// (they panicked, or merged and dropped counts silently).
+    #[test]
+    fn broken_confusions_and_non_permutations_are_errors() {
+        let short = Confusion {
+            num_types: 2,
+            counts: vec![1],
+        };
+        assert_eq!(short.get(1, 1), 0);
+        short.scores();
+        assert!(EdgeMetrics::from_confusions(std::slice::from_ref(&short), 2).is_err());
+        let mut huge = Confusion::new(1 << 33);
+        huge.add(1, 0);
+        assert_eq!(huge.total(), 0);
+        let mut two = Confusion::new(2);
+        two.add(1, 1);
+        assert!(two.merge(&Confusion::new(3)).is_err());
+        assert!(two.merge(&short).is_err());
+        two.merge(&two.clone()).unwrap();
+        assert_eq!(two.get(1, 1), 2);
+        let c = [two];
+        assert!(LabelledScores::under(&c, 2, &[0, 0]).is_err());
+        assert!(LabelledScores::under(&c, 2, &[1]).is_err());
+        assert_eq!(
+            LabelledScores::under(&c, 2, &[1, 0]).unwrap().pooled,
+            c[0].permuted(&[1, 0]).scores()
+        );
+    }
 
     /// The thesis' hand: 4 fingers of 3 points (tip, middle, base), chains in both directions.
     fn hand_adjacency(fingers: usize) -> Vec<u8> {

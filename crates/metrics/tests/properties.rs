@@ -357,7 +357,7 @@ fn best_permutation_is_invariant_to_relabelling_predictions() {
         let pooled = {
             let mut p = smg_metrics::Confusion::new(c.k);
             for s in c.view().confusions().unwrap() {
-                p.merge(&s);
+                p.merge(&s).unwrap();
             }
             p
         };
