@@ -300,7 +300,7 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
             }
         }
         sessions[0].apply_updates(&mut store);
-        opt.step(&mut store, &grads);
+        opt.step(&mut store, &grads)?;
         let dt = t0.elapsed().as_secs_f64();
         if step == 0 {
             for s in &sessions {

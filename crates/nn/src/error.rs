@@ -125,6 +125,14 @@ pub enum NnError {
         /// What differs.
         message: String,
     },
+    /// A gradient given to an optimiser does not fit the parameters.
+    #[error("gradient of parameter `{name}`: {message}")]
+    Gradient {
+        /// Parameter name (or `#index` for an id the store does not have).
+        name: String,
+        /// What does not fit.
+        message: String,
+    },
     /// Training produced a NaN or infinite loss.
     #[error(
         "non-finite training loss {value} in epoch {} (batch {}, both counted from 1); {}",

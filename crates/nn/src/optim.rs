@@ -175,11 +175,22 @@ pub enum Optimizer {
 impl Optimizer {
     /// Applies one update from `grads` to the trainable parameters of `store` (buffers are
     /// never touched).
-    pub fn step(&mut self, store: &mut ParamStore<f32>, grads: &Gradients<f32>) {
+    ///
+    /// # Errors
+    /// [`NnError::Gradient`], before anything is updated, for a gradient of an id `store`
+    /// does not have, or of another shape than its parameter (it was truncated, skipped or
+    /// panicked in faer).
+    pub fn step(
+        &mut self,
+        store: &mut ParamStore<f32>,
+        grads: &Gradients<f32>,
+    ) -> Result<(), NnError> {
+        check_gradients(store, grads)?;
         match self {
             Optimizer::Adam(a) => a.step(store, grads),
             Optimizer::Sgd(s) => s.step(store, grads),
         }
+        Ok(())
     }
 
     /// The current learning rate.
@@ -239,15 +250,52 @@ impl StepLr {
     }
 }
 
+/// Every gradient belongs to a parameter of `store` and has its shape.
+fn check_gradients(store: &ParamStore<f32>, grads: &Gradients<f32>) -> Result<(), NnError> {
+    for (id, g) in grads.iter() {
+        if id.index() >= store.len() {
+            return Err(NnError::Gradient {
+                name: format!("#{}", id.index()),
+                message: format!("no such parameter (the store has {})", store.len()),
+            });
+        }
+        let p = store.value(id);
+        if (g.nrows(), g.ncols()) != (p.nrows(), p.ncols()) {
+            return Err(NnError::Gradient {
+                name: store.name(id).to_string(),
+                message: format!(
+                    "{}×{} gradient for a {}×{} parameter",
+                    g.nrows(),
+                    g.ncols(),
+                    p.nrows(),
+                    p.ncols()
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Rescales all gradients together so that their global Euclidean norm is at most `max_norm`
 /// (PyTorch's `clip_grad_norm_`: factor `max_norm / (norm + 1e-6)` when `norm > max_norm`).
 /// Returns the norm before clipping.
-pub fn clip_grad_norm(grads: &mut Gradients<f32>, max_norm: f64) -> f64 {
+///
+/// # Errors
+/// [`NnError::Config`] unless `max_norm` is finite and > 0 (a negative one flipped every
+/// gradient's sign, NaN clipped nothing).
+pub fn clip_grad_norm(grads: &mut Gradients<f32>, max_norm: f64) -> Result<f64, NnError> {
+    if !(max_norm > 0.0 && max_norm.is_finite()) {
+        return Err(NnError::Config {
+            field: "clip_norm",
+            value: max_norm.to_string(),
+            expected: "a positive finite norm",
+        });
+    }
     let norm = grads.global_norm();
     if norm > max_norm {
         grads.scale((max_norm / (norm + 1e-6)) as f32);
     }
-    norm
+    Ok(norm)
 }
 
 /// Copies every tensor of `src` into `dst` (same layout), e.g. to snapshot the best model.

@@ -538,9 +538,9 @@ fn run<M: Task, S: Stepper<M>>(
             }
             total += value;
             if let Some(c) = cfg.clip_norm {
-                clip_grad_norm(&mut grads, c);
+                clip_grad_norm(&mut grads, c)?;
             }
-            opt.step(store, &grads);
+            opt.step(store, &grads)?;
             bar.inc(1);
         }
         let train_loss = total / batches_per_epoch as f64;

@@ -36,7 +36,7 @@ fn adam_matches_closed_form_on_a_quadratic() {
         let pv = store.value(id)[(0, 0)];
         let mut g = Gradients::new();
         g.accumulate(id, &Mat::from_fn(1, 1, |_, _| a * (pv - c)));
-        opt.step(&mut store, &g);
+        opt.step(&mut store, &g).unwrap();
         let gr = a as f64 * (p - c as f64);
         m = b1 * m + (1.0 - b1) * gr;
         v = b2 * v + (1.0 - b2) * gr * gr;
@@ -66,7 +66,7 @@ fn sgd_step_lr_and_clipping() {
     g.accumulate(id, &Mat::from_fn(2, 1, |_, _| 3.0));
     g.accumulate(buf, &Mat::from_fn(1, 1, |_, _| 1.0));
     let mut sgd = Optimizer::Sgd(smg_nn::Sgd::new(0.5));
-    sgd.step(&mut store, &g);
+    sgd.step(&mut store, &g).unwrap();
     assert_eq!(store.value(id)[(0, 0)], -1.5);
     assert_eq!(store.value(id)[(1, 0)], -0.5);
     assert_eq!(store.value(buf)[(0, 0)], 5.0, "buffers are never optimised");
@@ -77,14 +77,42 @@ fn sgd_step_lr_and_clipping() {
     assert_eq!(s.lr_at(5e-4, 250), 1.25e-4);
     assert!(StepLr::new(0, 0.5).is_err());
     // Clipping: norm of (3, 3, 1) is √19.
-    let n = clip_grad_norm(&mut g, 1.0);
+    let n = clip_grad_norm(&mut g, 1.0).unwrap();
     assert!((n - 19f64.sqrt()).abs() < 1e-6);
     assert!((g.global_norm() - 1.0).abs() < 1e-5);
-    let n2 = clip_grad_norm(&mut g, 10.0);
+    let n2 = clip_grad_norm(&mut g, 10.0).unwrap();
     assert!(
         (n2 - g.global_norm()).abs() < 1e-12,
         "no change below the limit"
     );
+    // A negative limit flipped every gradient's sign; NaN clipped nothing.
+    for bad in [-1.0, 0.0, f64::NAN] {
+        assert!(clip_grad_norm(&mut g, bad).is_err(), "{bad}");
+    }
+    // Gradients that do not fit their parameters: refused before anything changes (they
+    // were truncated, skipped, or panicked in faer).
+    let before = store.value(id).clone();
+    for wrong in [
+        Mat::from_fn(1, 1, |_, _| 1.0),
+        Mat::from_fn(2, 2, |_, _| 1.0),
+    ] {
+        let mut g = Gradients::new();
+        g.accumulate(id, &wrong);
+        let e = sgd.step(&mut store, &g).unwrap_err().to_string();
+        assert!(
+            e.contains("gradient of parameter") && e.contains("2×1 parameter"),
+            "{e}"
+        );
+    }
+    let mut g = Gradients::new();
+    g.accumulate(smg_autodiff::ParamId(7), &Mat::from_fn(1, 1, |_, _| 1.0));
+    assert!(
+        sgd.step(&mut store, &g)
+            .unwrap_err()
+            .to_string()
+            .contains("#7")
+    );
+    assert_eq!(store.value(id), &before);
 }
 
 /// A small regression task: y = tanh(x₁ − x₂) + 0.3·x₃ through an MLP block and an MLP.
