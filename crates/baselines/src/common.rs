@@ -204,8 +204,17 @@ pub(crate) fn check_sizes(sizes: &[(&'static str, usize)]) -> Result<()> {
 }
 
 impl ModelDims {
-    /// Checks each size against [`smg_nn::MAX_DIM`].
+    /// Checks each size against [`smg_nn::MAX_DIM`], and that there is a node and a state
+    /// dimension to predict (a model of none was built with no parameters).
     pub(crate) fn validate(&self) -> Result<()> {
+        for (field, v) in [
+            ("dims.nodes", self.nodes),
+            ("dims.state_dims", self.state_dims),
+        ] {
+            if v == 0 {
+                return Err(config(field, 0, "at least 1"));
+            }
+        }
         check_sizes(&[
             ("dims.nodes", self.nodes),
             ("dims.state_dims", self.state_dims),

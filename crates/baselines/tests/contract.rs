@@ -353,3 +353,24 @@ fn non_finite_inputs_huge_horizons_and_wrapping_shapes_are_errors() {
     assert!(e.contains("overflowing"), "{e}");
     assert!(smg_data::HoldLast.predict(&wrapping).is_err());
 }
+
+/// A model of no node or no state dimension was built with no parameters.
+#[test]
+fn models_of_nothing_are_refused() {
+    for dims in [
+        ModelDims { nodes: 0, ..HAND },
+        ModelDims {
+            state_dims: 0,
+            ..HAND
+        },
+    ] {
+        let u = Units::Normalised;
+        let e = LinearModel::new(&LinearConfig::default(), dims, u, 3)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("dims."), "{e}");
+        assert!(MlpModel::new(&MlpConfig::default(), dims, u).is_err());
+        assert!(LstmModel::new(&small_lstm(LstmVariant::Single), dims, u).is_err());
+    }
+}

@@ -25,9 +25,10 @@ pub struct MinMax {
 }
 
 impl MinMax {
-    /// A range; fails unless `min < max` and both are finite.
+    /// A range; fails unless `min < max`, both finite, and the width `max − min` finite too
+    /// (`−1e308 .. 1e308` normalised every value to NaN).
     pub fn new(quantity: &str, min: f64, max: f64) -> Result<Self> {
-        if min.is_finite() && max.is_finite() && min < max {
+        if min.is_finite() && max.is_finite() && min < max && (max - min).is_finite() {
             Ok(Self { min, max })
         } else {
             Err(DataError::DegenerateRange {
@@ -406,6 +407,11 @@ mod tests {
     fn degenerate_and_mismatched_ranges_fail() {
         assert!(matches!(
             MinMax::new("x", 1.0, 1.0),
+            Err(DataError::DegenerateRange { .. })
+        ));
+        // finite ends whose width overflows: every value would normalise to NaN
+        assert!(matches!(
+            MinMax::new("x", -1e308, 1e308),
             Err(DataError::DegenerateRange { .. })
         ));
         let dims = Dims {
