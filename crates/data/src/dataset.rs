@@ -528,14 +528,31 @@ impl Dataset {
         &self.mask[s * n..(s + 1) * n]
     }
     /// State of node `n` at frame `t` of sample `s`, `[Ds]`.
+    ///
+    /// # Panics
+    /// If `s`, `t` or `n` is out of range, like slice indexing (an out-of-range frame or node
+    /// used to return another frame's or sample's values).
     pub fn state_at(&self, s: usize, t: usize, n: usize) -> &[f32] {
         let d = self.dims;
+        assert!(
+            s < d.samples && t < d.frames && n < d.nodes,
+            "state_at({s}, {t}, {n}) out of range for {}",
+            d.describe()
+        );
         let i = ((s * d.frames + t) * d.nodes + n) * d.state_dims;
         &self.state[i..i + d.state_dims]
     }
     /// Action of frame `t` of sample `s`, `[F]`: it drives the step t → t+1.
+    ///
+    /// # Panics
+    /// If `s` or `t` is out of range, like slice indexing.
     pub fn action_at(&self, s: usize, t: usize) -> &[f32] {
         let d = self.dims;
+        assert!(
+            s < d.samples && t < d.frames,
+            "action_at({s}, {t}) out of range for {}",
+            d.describe()
+        );
         let i = (s * d.frames + t) * d.action_dims;
         &self.actions[i..i + d.action_dims]
     }

@@ -147,11 +147,22 @@ impl NriConfig {
                 "positive sizes",
             );
         }
-        if !(self.tau > 0.0 && self.tau.is_finite()) {
-            return bad("tau", self.tau.to_string(), "a positive temperature");
+        // The model divides by both in f32: their reciprocals must be finite there too
+        // (1e-320 passed as positive and made every logit or loss infinite).
+        let invertible = |x: f64| x > 0.0 && x.is_finite() && ((1.0 / x) as f32).is_finite();
+        if !invertible(self.tau) {
+            return bad(
+                "tau",
+                self.tau.to_string(),
+                "a positive temperature whose reciprocal is finite in f32",
+            );
         }
-        if !(self.variance > 0.0 && self.variance.is_finite()) {
-            return bad("variance", self.variance.to_string(), "a positive variance");
+        if !invertible(self.variance) {
+            return bad(
+                "variance",
+                self.variance.to_string(),
+                "a positive variance whose reciprocal is finite in f32",
+            );
         }
         if self.batch_shards == 0 {
             return bad("batch_shards", "0".into(), "at least 1");

@@ -1024,3 +1024,23 @@ fn units_are_kept_and_checked_and_unsupervised_models_ignore_edges() {
     assert!(typed.edges.is_some());
     model.predict(&typed).unwrap();
 }
+
+/// Positive but subnormal temperatures and variances have infinite reciprocals in f32.
+#[test]
+fn temperatures_and_variances_must_be_invertible_in_f32() {
+    for (tau, variance, field) in [(1e-320, 5e-5, "tau"), (0.5, 1e-320, "variance")] {
+        let cfg = NriConfig {
+            tau,
+            variance,
+            ..NriConfig::default()
+        };
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+    NriConfig {
+        tau: 1e-30,
+        ..NriConfig::default()
+    }
+    .validate()
+    .unwrap();
+}

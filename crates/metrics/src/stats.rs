@@ -96,22 +96,46 @@ impl SeedSummary {
             });
         }
         let n = values.len();
-        let mean = values.iter().sum::<f64>() / n as f64;
+        // Near f64::MAX the plain sums overflow (a mean of 1e308 and 1e308 was inf): then
+        // the same formulas on values scaled by the largest magnitude.
+        let scale = values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let mean = match values.iter().sum::<f64>() / n as f64 {
+            m if m.is_finite() => m,
+            _ => scale * (values.iter().map(|v| v / scale).sum::<f64>() / n as f64),
+        };
         let (std, half) = match t_quantile_975(n - 1) {
             None => (None, None),
             Some(t) => {
                 let ss: f64 = values.iter().map(|v| (v - mean) * (v - mean)).sum();
-                let std = (ss / (n - 1) as f64).sqrt();
+                let std = match (ss / (n - 1) as f64).sqrt() {
+                    sd if sd.is_finite() => sd,
+                    _ => {
+                        let m = mean / scale;
+                        let ss: f64 = values.iter().map(|v| (v / scale - m).powi(2)).sum();
+                        scale * (ss / (n - 1) as f64).sqrt()
+                    }
+                };
                 (Some(std), Some(t * std / (n as f64).sqrt()))
             }
         };
+        let bounds = half.map(|h| (mean - h, mean + h));
+        if !std.is_none_or(f64::is_finite)
+            || !bounds.is_none_or(|(lo, hi)| lo.is_finite() && hi.is_finite())
+        {
+            // a spread beyond f64 even so
+            return Err(MetricsError::NonFinite {
+                field: "standard deviation or confidence interval",
+                index: 0,
+                value: std.unwrap_or(f64::INFINITY),
+            });
+        }
         Ok(Self {
             n,
             mean,
             std,
             ci95_half_width: half,
-            ci95_low: half.map(|h| mean - h),
-            ci95_high: half.map(|h| mean + h),
+            ci95_low: bounds.map(|b| b.0),
+            ci95_high: bounds.map(|b| b.1),
         })
     }
 }
@@ -120,6 +144,19 @@ impl SeedSummary {
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
+
+    #[test]
+    fn values_near_the_largest_float_do_not_overflow() {
+        let s = SeedSummary::of(&[1e308, 1e308]).unwrap();
+        assert_eq!((s.mean, s.std), (1e308, Some(0.0)));
+        assert_eq!(s.ci95_low, Some(1e308));
+        let s = SeedSummary::of(&[1.0e308, 1.2e308, 1.1e308]).unwrap();
+        assert!((s.mean - 1.1e308).abs() < 1e294, "{}", s.mean);
+        assert!(s.std.is_some_and(|sd| (sd - 1e307).abs() < 1e293));
+        // a spread (or an interval) beyond f64
+        assert!(SeedSummary::of(&[-1.7e308, 1.7e308]).is_err());
+        assert!(SeedSummary::of(&[1.5e308, 1.7e308, 1.6e308]).is_err());
+    }
 
     #[test]
     fn hand_computed_summary() {

@@ -186,9 +186,52 @@ impl Optimizer {
         grads: &Gradients<f32>,
     ) -> Result<(), NnError> {
         check_gradients(store, grads)?;
+        self.validate()?;
         match self {
             Optimizer::Adam(a) => a.step(store, grads),
             Optimizer::Sgd(s) => s.step(store, grads),
+        }
+        Ok(())
+    }
+
+    /// Checks the hyperparameters (public fields, so set by anyone): a finite learning rate
+    /// and weight decay >= 0, Adam's β₁, β₂ in [0, 1) and ε > 0, SGD's momentum >= 0 (a NaN
+    /// learning rate or β₁ = 1 turned every parameter into NaN).
+    pub fn validate(&self) -> Result<(), NnError> {
+        let bad = |field: &'static str, v: f64, expected: &'static str| {
+            Err(NnError::Config {
+                field,
+                value: v.to_string(),
+                expected,
+            })
+        };
+        let (lr, wd) = match self {
+            Optimizer::Adam(a) => (a.lr, a.weight_decay),
+            Optimizer::Sgd(s) => (s.lr, s.weight_decay),
+        };
+        // (0 is allowed: a step schedule may decay the rate until it underflows)
+        if !(lr >= 0.0 && lr.is_finite()) {
+            return bad("optimizer.lr", lr, "a finite learning rate >= 0");
+        }
+        if !(wd >= 0.0 && wd.is_finite()) {
+            return bad("optimizer.weight_decay", wd, "a finite weight decay >= 0");
+        }
+        match self {
+            Optimizer::Adam(a) => {
+                for (field, b) in [("optimizer.beta1", a.beta1), ("optimizer.beta2", a.beta2)] {
+                    if !(0.0..1.0).contains(&b) {
+                        return bad(field, b, "a value in [0, 1)");
+                    }
+                }
+                if !(a.eps > 0.0 && a.eps.is_finite()) {
+                    return bad("optimizer.eps", a.eps, "a positive finite epsilon");
+                }
+            }
+            Optimizer::Sgd(s) => {
+                if !(s.momentum >= 0.0 && s.momentum.is_finite()) {
+                    return bad("optimizer.momentum", s.momentum, "a finite momentum >= 0");
+                }
+            }
         }
         Ok(())
     }

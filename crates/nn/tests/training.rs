@@ -113,6 +113,19 @@ fn sgd_step_lr_and_clipping() {
             .contains("#7")
     );
     assert_eq!(store.value(id), &before);
+    // Hyperparameters set field by field are checked at the step too.
+    let mut g = Gradients::new();
+    g.accumulate(id, &Mat::from_fn(2, 1, |_, _| 1.0));
+    let mut nan = Optimizer::Adam(smg_nn::Adam::new(f64::NAN));
+    assert!(nan.step(&mut store, &g).is_err());
+    let mut a = smg_nn::Adam::new(1e-3);
+    a.beta1 = 1.0;
+    let e = Optimizer::Adam(a)
+        .step(&mut store, &g)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("optimizer.beta1"), "{e}");
+    assert_eq!(store.value(id), &before);
 }
 
 /// A small regression task: y = tanh(x₁ − x₂) + 0.3·x₃ through an MLP block and an MLP.
