@@ -232,20 +232,6 @@ fn an_output_that_would_replace_an_input_is_refused() {
     ok(&["data", "export-npy", s(&data), "--dir", s(d)]);
     let svg = d.join("t.svg");
     std::fs::copy(&data, &svg).unwrap();
-    let norm = d.join("imported.smg");
-    ok(&[
-        "data",
-        "import-npy",
-        "--dir",
-        s(d),
-        "--split",
-        "t",
-        "--vel",
-        "actions",
-        "--fit-normalisation",
-        "--out",
-        s(&norm),
-    ]);
     let import = |out: &Path, extra: &[&str]| {
         let mut v = vec![
             "data",
@@ -262,6 +248,13 @@ fn an_output_that_would_replace_an_input_is_refused() {
         v.extend_from_slice(extra);
         smg(&v)
     };
+    let norm = d.join("imported.smg");
+    let made = import(&norm, &["--fit-normalisation"]);
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
     let before: Vec<Vec<u8>> = [&hand, &svg, &d.join("loc_t.npy"), &norm]
         .iter()
         .map(|p| std::fs::read(p).unwrap())

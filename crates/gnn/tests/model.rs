@@ -911,16 +911,10 @@ fn encoder_dropout_regularises_only_the_encoder_of_the_supervised_model() {
     assert!(e.contains("encoder_dropout"), "{e}");
 }
 
-/// A sample with fewer than two present nodes (an all-zero sample of an imported `.npy` file
-/// is all absent) is a clear error naming the sample, not a BatchNorm panic in the first batch.
-#[test]
-fn training_refuses_samples_without_a_graph() {
-    let springs = smg_data::springs::SpringsConfig::default();
-    let make =
-        |split| smg_data::springs::generate_springs(&springs, split, 3, 2100, 7, None).unwrap();
-    let valid = make(smg_data::springs::SpringsSplit::Valid);
-    let cfg = smg_gnn::NriTrainConfig {
-        model: tiny(DecoderKind::Mlp, Supervision::Unsupervised, 2, false),
+/// One epoch of a tiny unsupervised NRI-mlp with `k` edge types on springs windows.
+fn one_epoch_springs_config(k: usize) -> smg_gnn::NriTrainConfig {
+    smg_gnn::NriTrainConfig {
+        model: tiny(DecoderKind::Mlp, Supervision::Unsupervised, k, false),
         encoder_frames: 10,
         context: 1,
         prediction_steps: 2,
@@ -930,7 +924,18 @@ fn training_refuses_samples_without_a_graph() {
             ..smg_nn::TrainConfig::default()
         },
         ..Default::default()
-    };
+    }
+}
+
+/// A sample with fewer than two present nodes (an all-zero sample of an imported `.npy` file
+/// is all absent) is a clear error naming the sample, not a BatchNorm panic in the first batch.
+#[test]
+fn training_refuses_samples_without_a_graph() {
+    let springs = smg_data::springs::SpringsConfig::default();
+    let make =
+        |split| smg_data::springs::generate_springs(&springs, split, 3, 2100, 7, None).unwrap();
+    let valid = make(smg_data::springs::SpringsSplit::Valid);
+    let cfg = one_epoch_springs_config(2);
     for present in [0, 1] {
         let mut parts = make(smg_data::springs::SpringsSplit::Train).into_parts();
         let n = parts.dims.nodes;
@@ -981,18 +986,7 @@ fn units_are_kept_and_checked_and_unsupervised_models_ignore_edges() {
     let train = train.to_normalised().unwrap();
     let mut valid = make(smg_data::springs::SpringsSplit::Valid);
     valid.set_normalisation(norm).unwrap();
-    let cfg = smg_gnn::NriTrainConfig {
-        model: tiny(DecoderKind::Mlp, Supervision::Unsupervised, 3, false),
-        encoder_frames: 10,
-        context: 1,
-        prediction_steps: 2,
-        train: smg_nn::TrainConfig {
-            epochs: 1,
-            batch_size: 1,
-            ..smg_nn::TrainConfig::default()
-        },
-        ..Default::default()
-    };
+    let cfg = one_epoch_springs_config(3);
     let e = smg_gnn::fit(&train, &valid, &cfg).map(|_| ()).unwrap_err();
     assert!(e.to_string().contains("validation set in original"), "{e}");
     let valid = valid.to_normalised().unwrap();
