@@ -99,12 +99,14 @@ enum Cmd {
         /// Profile (default `tiny`).
         #[arg(long, default_value = "tiny")]
         profile: String,
-        /// Where the run's cells go.
-        #[arg(long, default_value = "target/regress")]
-        out: PathBuf,
-        /// The fixture file.
-        #[arg(long, default_value = "fixtures/regression/metrics.json")]
-        fixture: PathBuf,
+        /// Where the run's cells go (relative to the current directory; default
+        /// `target/regress` of the workspace).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The fixture file (relative to the current directory; default
+        /// `fixtures/regression/metrics.json` of the workspace).
+        #[arg(long)]
+        fixture: Option<PathBuf>,
         /// Cells trained at the same time (default: one per core, at most 8, no more than memory
         /// holds at ≈ 2 GiB per cell; same results).
         #[arg(long)]
@@ -534,7 +536,7 @@ fn main() -> ExitCode {
             out,
             fixture,
             jobs,
-        } => regress_cmd(&profile, bless, &out, &fixture, jobs),
+        } => regress_cmd(&profile, bless, out.as_deref(), fixture.as_deref(), jobs),
         Cmd::Archive { action } => archive_cmd(action),
         Cmd::CodeVersions => {
             for (k, v) in code_versions(&workspace_root()) {
@@ -789,6 +791,29 @@ fn check_archive_code(
     )
 }
 
+/// The fixture of `regress`, read before the run (a bad one was found only after the
+/// training): compared against, or, when blessing, the tolerances to keep (`None`: no file
+/// yet). Blessing writes over a fixture or nothing: any other file is refused, not replaced (it
+/// silently took default tolerances and overwrote whatever was there).
+fn read_fixture(path: &Path, bless: bool) -> anyhow::Result<Option<Fixture>> {
+    match Fixture::load(path) {
+        Ok(f) => Ok(Some(f)),
+        Err(_) if bless && !path.exists() => Ok(None),
+        Err(e) => Err(anyhow::Error::from(e).context(if bless {
+            format!(
+                "--bless rewrites a regression fixture, and {} is not one (choose a new file, \
+                 or fix or delete this one)",
+                path.display()
+            )
+        } else {
+            format!(
+                "reading the fixture {} (create it with `cargo xtask regress --bless`)",
+                path.display()
+            )
+        })),
+    }
+}
+
 /// Reads an archive's manifest: `None` if there is none, an error naming the file if it is not
 /// what `archive save` writes (a JSON object with the code versions under `code`).
 fn read_manifest(path: &Path) -> anyhow::Result<Option<serde_json::Value>> {
@@ -916,14 +941,22 @@ fn experiments(
 fn regress_cmd(
     profile: &str,
     bless: bool,
-    out: &Path,
-    fixture: &Path,
+    out: Option<&Path>,
+    fixture: Option<&Path>,
     jobs: Option<NonZeroUsize>,
 ) -> anyhow::Result<()> {
     let root = workspace_root();
     let (p, path) = load_profile(&root, profile)?;
+    // Given paths are the caller's (as for `experiments`); the defaults are the workspace's.
+    let cwd = std::env::current_dir().context("reading the current directory")?;
+    let out = out.map_or_else(|| root.join("target/regress"), |o| resolve(&cwd, o));
+    let fixture_path = fixture.map_or_else(
+        || root.join("fixtures/regression/metrics.json"),
+        |f| resolve(&cwd, f),
+    );
+    let existing = read_fixture(&fixture_path, bless)?;
     let opts = RunOptions {
-        out: resolve(&root, out),
+        out,
         seeds: None,
         only: Vec::new(),
         revision: revision(&root),
@@ -937,7 +970,6 @@ fn regress_cmd(
         bail!("{} cell(s) failed; see the report", res.work.failed);
     }
     let metrics = regress::collect(&res);
-    let fixture_path = resolve(&root, fixture);
     let claims = regress::claims(&res);
     let mut failed_claims = Vec::new();
     for c in &claims {
@@ -957,9 +989,7 @@ fn regress_cmd(
         }
     }
     if bless {
-        let tolerances = Fixture::load(&fixture_path)
-            .map(|f| f.tolerances)
-            .unwrap_or_else(|_| Tolerances::default());
+        let tolerances = existing.map_or_else(Tolerances::default, |f| f.tolerances);
         let f = Fixture {
             profile: res.profile.name.clone(),
             revision: res.revision.clone(),
@@ -974,12 +1004,7 @@ fn regress_cmd(
             fixture_path.display()
         );
     } else {
-        let f = Fixture::load(&fixture_path).with_context(|| {
-            format!(
-                "reading the fixture {} (create it with `cargo xtask regress --bless`)",
-                fixture_path.display()
-            )
-        })?;
+        let f = existing.context("the fixture was read before the run")?;
         if f.profile != res.profile.name {
             bail!(
                 "{}: blessed with profile `{}`, this run used `{}`",
@@ -1071,6 +1096,36 @@ mod tests {
             );
             assert!(!e.contains("other versions"), "{text}: {e}");
         }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_fixture_is_read_before_the_run_and_bless_replaces_only_a_fixture() {
+        let d = temp_dir("fixture");
+        let path = d.join("metrics.json");
+        // none yet: a blessing creates it; a comparison needs it
+        assert!(read_fixture(&path, true).unwrap().is_none());
+        assert!(read_fixture(&path, false).is_err());
+        // not a fixture (notes, or a misspelt tolerance): never overwritten by --bless
+        std::fs::write(&path, "precious notes\n").unwrap();
+        let e = format!("{:#}", read_fixture(&path, true).unwrap_err());
+        assert!(e.contains("--bless rewrites a regression fixture"), "{e}");
+        let f = Fixture {
+            profile: "tiny".into(),
+            revision: "r".into(),
+            tolerances: Tolerances {
+                trained_relative: 0.3,
+                ..Tolerances::default()
+            },
+            metrics: BTreeMap::new(),
+        };
+        f.save(&path).unwrap();
+        let kept = read_fixture(&path, true).unwrap().unwrap();
+        assert_eq!(kept.tolerances.trained_relative, 0.3);
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, text.replace("0.3", "-0.1")).unwrap();
+        let e = format!("{:#}", read_fixture(&path, false).unwrap_err());
+        assert!(e.contains("tolerances.trained_relative"), "{e}");
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -54,10 +54,25 @@ impl Fixture {
     /// Reads a fixture file.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| ExpError::io("read", path, e))?;
-        serde_json::from_str(&text).map_err(|e| ExpError::Corrupt {
+        let f: Self = serde_json::from_str(&text).map_err(|e| ExpError::Corrupt {
             path: path.to_path_buf(),
             message: format!("not a regression fixture: {e}"),
-        })
+        })?;
+        // A negative or NaN tolerance failed every metric with "±-1e-1"
+        let t = &f.tolerances;
+        for (field, v) in [
+            ("tolerances.trained_relative", t.trained_relative),
+            ("tolerances.untrained_relative", t.untrained_relative),
+            ("tolerances.edge_absolute", t.edge_absolute),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(ExpError::Corrupt {
+                    path: path.to_path_buf(),
+                    message: format!("`{field}` is {v}: expected a finite tolerance >= 0"),
+                });
+            }
+        }
+        Ok(f)
     }
 
     /// Writes the fixture atomically.
