@@ -401,7 +401,12 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         overall.inc(1);
         ui.line(&summary_line(cell, p.1, runnable));
     };
-    let workers = schedule::workers_here(opts.jobs);
+    // At most one worker per cell: more never run (and made the memory note of --jobs 10^5
+    // speak of 10^5 cells).
+    let jobs = opts
+        .jobs
+        .map(|j| j.min(NonZeroUsize::new(cells.len()).unwrap_or(NonZeroUsize::MIN)));
+    let workers = schedule::workers_here(jobs);
     if let Some(note) = workers.note.as_deref().filter(|_| !opts.report_only) {
         ui.line(note);
     }

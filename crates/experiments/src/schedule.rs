@@ -69,7 +69,7 @@ pub fn plan_workers(
                     "--jobs {n}: {n} cells may need up to {} MiB (≈ {CELL_MEMORY_MIB} MiB each at \
                      paper size), {m} MiB is available; if the run runs out of memory it ends, and \
                      the next run resumes every cell from its last finished epoch",
-                    n as u64 * CELL_MEMORY_MIB
+                    (n as u64).saturating_mul(CELL_MEMORY_MIB)
                 )),
                 _ => None,
             };
@@ -295,6 +295,9 @@ mod tests {
             }
         );
         assert_eq!(plan(0, 0, None).count, 1);
+        // a --jobs whose memory product overflows 64 bits (it wrapped to 2048 MiB)
+        let note = plan(1 << 62, 2, gib(24)).note.unwrap_or_default();
+        assert!(note.contains(&u64::MAX.to_string()), "{note}");
         // 5 GiB holds two paper cells of 2 GiB: two of the four cores, said so.
         let p = plan(0, 4, gib(5));
         assert_eq!(p.count, 2);
