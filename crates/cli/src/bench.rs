@@ -62,6 +62,9 @@ pub struct TrainStepArgs {
     pub json: bool,
 }
 
+/// The most threads `smg bench` starts (each shard runs on one; more idle).
+const MAX_THREADS: usize = 256;
+
 /// Rejects sizes the benchmark cannot time as asked, naming the option.
 fn validate(a: &TrainStepArgs) -> Result<()> {
     crate::checks::at_least(&[
@@ -75,6 +78,10 @@ fn validate(a: &TrainStepArgs) -> Result<()> {
         ("--threads", a.threads, 1),
         ("--steps", a.steps, 1),
     ])?;
+    if a.threads > MAX_THREADS {
+        // 10^5 threads took minutes to create (a hang) for shards that never used them
+        bail!("--threads {}: expected at most {MAX_THREADS}", a.threads);
+    }
     let shards = a.shards.unwrap_or(a.threads);
     if shards == 0 || shards > a.batch {
         // Without --shards the count is the thread count's: name the option that set it.

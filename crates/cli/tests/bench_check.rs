@@ -121,6 +121,29 @@ fn bench_options_that_cannot_be_timed_as_asked_are_refused() {
         // The default shard count is the thread count: the message names --threads.
         (&["--batch", "1", "--threads", "2"][..], "--threads 2"),
         (&["--dec-frames", "1"][..], "--dec-frames 1"),
+        // 10^5 threads were created for minutes (a hang)
+        (
+            &["--threads", "100000", "--shards", "1"][..],
+            "--threads 100000",
+        ),
+        // a step far beyond memory passed one activation's check and panicked in faer
+        (
+            &[
+                "--batch",
+                "64",
+                "--nodes",
+                "3000",
+                "--enc-frames",
+                "2",
+                "--dec-frames",
+                "7",
+                "--enc-hidden",
+                "64",
+                "--dec-hidden",
+                "64",
+            ][..],
+            "fewer --nodes",
+        ),
     ] {
         let mut a = vec!["bench", "train-step", "--steps", "1"];
         a.extend(args);

@@ -197,7 +197,12 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
     }
     .check_buffers()
     .map_err(|e| GnnError::Data(format!("bench: {e}")))?;
-    let activation_mib = [
+    // The tape keeps about 8 such matrices for the encoder and 2 per edge type and decoder
+    // frame, and the backward pass as many again (measured at the paper sizes: 303 MiB of
+    // tape for nri-mlp against 70 activations of 4.3 MiB): one activation alone let a
+    // 3000-node step pass and then fail an allocation inside faer (a panic).
+    let activations = 2 * (8 + 2 * b.edge_types as u64 * b.dec_frames as u64);
+    let step_mib = [
         b.batch,
         b.nodes,
         b.nodes - 1,
@@ -205,17 +210,20 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
         4,
     ]
     .iter()
-    .try_fold(1u64, |acc, &x| acc.checked_mul(x as u64))
+    .try_fold(activations, |acc, &x| acc.checked_mul(x as u64))
     .map_or(u64::MAX, |bytes| bytes >> 20);
     if let Some(have) = smg_data::memory::total_mib()
-        && activation_mib > have
+        && step_mib > have
     {
         return Err(GnnError::Data(format!(
-            "bench: one edge activation of batch {} × {} edges × width {} needs {activation_mib} \
-             MiB, more than this machine's {have} MiB",
+            "bench: a step of batch {} × {} edges × width {} ({} edge types, {} decoder frames) \
+             needs about {step_mib} MiB, more than this machine's {have} MiB (fewer --nodes, a \
+             smaller --batch or --enc-hidden/--dec-hidden)",
             b.batch,
             b.nodes * (b.nodes - 1),
-            b.enc_hidden.max(b.dec_hidden)
+            b.enc_hidden.max(b.dec_hidden),
+            b.edge_types,
+            b.dec_frames
         )));
     }
     let horizon = b.dec_frames - context;
