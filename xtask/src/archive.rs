@@ -258,13 +258,21 @@ fn cell_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                 continue;
             }
             let path = rel.join(&name);
-            let ty = e
-                .file_type()
+            // Through symbolic links (a linked `model/` was listed as neither file nor
+            // directory: "copied" while nothing was carried).
+            let ty = std::fs::metadata(e.path())
                 .with_context(|| format!("reading {}", e.path().display()))?;
             if ty.is_dir() {
+                if path.components().count() > MAX_DEPTH {
+                    bail!(
+                        "{}: directories nested deeper than {MAX_DEPTH} levels (a link to a parent?)",
+                        e.path().display()
+                    );
+                }
                 stack.push(path);
             } else if ty.is_file()
-                && (rel.as_os_str().is_empty() && is_record(&name) || path.starts_with("model"))
+                && (rel.as_os_str().is_empty() && is_record(&name)
+                    || path.components().count() > 1 && path.starts_with("model"))
             {
                 out.push(path);
             }
@@ -273,6 +281,9 @@ fn cell_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     out.sort();
     Ok(out)
 }
+
+/// The deepest directory level a cell directory may have (`model/` and its files need 2).
+const MAX_DEPTH: usize = 8;
 
 /// Makes `dst` hold exactly `files` of `src` (relative paths): copies each atomically and
 /// removes everything else in `dst` but temporary files (of a write in flight there).
@@ -306,7 +317,14 @@ fn cell_files_all(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         for e in std::fs::read_dir(&here).with_context(|| format!("listing {}", here.display()))? {
             let e = e.with_context(|| format!("listing {}", here.display()))?;
             let path = rel.join(e.file_name());
-            if e.file_type().is_ok_and(|t| t.is_dir()) {
+            // through links, as `cell_files` (a linked directory was removed as a file)
+            if e.path().is_dir() {
+                if path.components().count() > MAX_DEPTH {
+                    bail!(
+                        "{}: directories nested deeper than {MAX_DEPTH} levels (a link to a parent?)",
+                        e.path().display()
+                    );
+                }
                 stack.push(path);
             } else {
                 out.push(path);
@@ -325,7 +343,8 @@ fn remove_empty_dirs(dir: &Path) -> anyhow::Result<()> {
         let p = e
             .with_context(|| format!("listing {}", dir.display()))?
             .path();
-        if p.is_dir() {
+        let linked = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink());
+        if p.is_dir() && !linked {
             remove_empty_dirs(&p)?;
             if std::fs::read_dir(&p).is_ok_and(|mut d| d.next().is_none()) {
                 std::fs::remove_dir(&p).with_context(|| format!("removing {}", p.display()))?;
@@ -582,6 +601,13 @@ pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
         for cell in read_dirs(&cells_dir.join(&slug))? {
             let rel = Path::new("cells").join(&slug).join(&cell);
             let label = rel.display().to_string();
+            if seed_of(&cell.to_string_lossy()).is_none() {
+                // a backup or stray directory, not a cell `save` wrote
+                s.errors.push(format!(
+                    "{label}: not a cell directory (expected seed<k>-<16 hex digits>); not restored"
+                ));
+                continue;
+            }
             let carried = cell_files(&archive.join(&rel))
                 .and_then(|files| carry(archive, run, &rel, &label, &files, false, &mut s));
             if let Err(e) = carried {
@@ -597,7 +623,8 @@ fn read_dirs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
         let e = e.with_context(|| format!("listing {}", dir.display()))?;
-        if e.file_type().is_ok_and(|t| t.is_dir()) {
+        // through links (a linked cell directory was skipped without a word)
+        if e.path().is_dir() {
             out.push(PathBuf::from(e.file_name()));
         }
     }
@@ -1094,6 +1121,47 @@ mod tests {
         std::fs::write(dir.join("model").join(TRAIN_CHECKPOINT), b"SMGCKPT\0torn").unwrap();
         let e = format!("{:#}", describe(&dir, now, None, None).unwrap_err());
         assert!(e.contains(TRAIN_CHECKPOINT), "{e}");
+    }
+
+    /// A cell whose `model/` is a symbolic link is carried through the link (it was reported
+    /// as copied while only `cell.json` arrived), a file named `model` is not carried, and a
+    /// directory that is not a cell is named by `restore` instead of restored.
+    #[cfg(unix)]
+    #[test]
+    fn linked_directories_are_carried_and_strays_are_named() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        let training = run.path().join(&cells[1].rel);
+        let elsewhere = run.path().join("elsewhere");
+        std::fs::rename(training.join("model"), &elsewhere).unwrap();
+        std::os::unix::fs::symlink(&elsewhere, training.join("model")).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        assert!(s.errors.is_empty(), "{:?}", s.errors);
+        assert_eq!(s.archived[1].2, "training, 5 epochs done");
+        let ck = arch.path().join(&cells[1].rel).join("model/train.ckpt");
+        assert_eq!(checkpoint_epoch(&ck).unwrap(), 5);
+        // the run's link and its target are as they were
+        assert!(
+            std::fs::symlink_metadata(training.join("model"))
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
+        assert!(elsewhere.join("train.ckpt").is_file());
+        let done = arch.path().join(&cells[0].rel);
+        write(&done.join("model"), "a file, not the model directory");
+        assert!(!cell_files(&done).unwrap().contains(&PathBuf::from("model")));
+        std::fs::create_dir_all(arch.path().join("cells/mlp/backup")).unwrap();
+        let back = tempfile::tempdir().unwrap();
+        let r = restore(arch.path(), back.path()).unwrap();
+        assert!(
+            r.errors
+                .iter()
+                .any(|e| e.contains("cells/mlp/backup: not a cell directory")),
+            "{:?}",
+            r.errors
+        );
+        assert!(!back.path().join("cells/mlp/backup").exists());
     }
 
     /// A damaged or foreign record file is neither shown as finished nor carried: it is named.
