@@ -68,6 +68,64 @@ pub struct EvalMetrics {
 }
 
 impl EvalMetrics {
+    /// Checks what a stored record could get wrong that the evaluation never writes: the
+    /// protocol's `horizon` steps everywhere, finite non-negative errors in normalised units,
+    /// a positive mm² factor, scores in [0, 1]. A record edited or damaged by hand was
+    /// reported as it stood (a negative MSE, MSE_5 in the MSE_10 column for `horizon: 5`).
+    pub fn check(&self, horizon: usize) -> std::result::Result<(), String> {
+        let lens = [
+            ("horizon", self.horizon),
+            ("steps.per_step", self.steps.per_step.len()),
+            ("dist.per_k", self.dist.per_k.len()),
+            ("dist.included", self.dist.included.len()),
+            ("dist.excluded", self.dist.excluded.len()),
+        ];
+        if let Some((field, n)) = lens.iter().find(|(_, n)| *n != horizon) {
+            return Err(format!(
+                "`{field}` has {n} steps, the protocol's horizon is {horizon}"
+            ));
+        }
+        if self.windows == 0 {
+            return Err("`windows` is 0: no window was evaluated".into());
+        }
+        let unit = smg_metrics::ErrorUnit::Normalised;
+        if self.steps.unit != unit || self.dist.unit != unit {
+            return Err("the errors are not in normalised units".into());
+        }
+        let values = self
+            .steps
+            .per_step
+            .iter()
+            .copied()
+            .chain(self.dist.per_k.iter().flatten().copied());
+        if let Some(v) = values.into_iter().find(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!("an error of {v}: expected finite values >= 0"));
+        }
+        if let Some(f) = self.mm2_factor
+            && !(f.is_finite() && f > 0.0)
+        {
+            return Err(format!("`mm2_factor` is {f}: expected a finite factor > 0"));
+        }
+        if let Some(e) = &self.edges {
+            let scores = [
+                ("edge_accuracy", e.edge_accuracy),
+                ("edge_f1", e.edge_f1),
+                ("edge_accuracy_perm", e.edge_accuracy_perm),
+                ("edge_f1_perm", e.edge_f1_perm),
+            ];
+            for (field, v) in scores {
+                if let Some(v) = v
+                    && !(0.0..=1.0).contains(&v)
+                {
+                    return Err(format!(
+                        "`edges.{field}` is {v}: expected a score in [0, 1]"
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// `MSE_k`: mean squared error over the first `k` predicted steps (normalised units).
     pub fn mse_k(&self, k: usize) -> Result<f64> {
         Ok(self.steps.mse_k(k)?)

@@ -186,6 +186,36 @@ struct Trained {
     params: usize,
 }
 
+/// An evaluation record, checked against the protocol's horizon (see [`EvalMetrics::check`]):
+/// a damaged one is an error naming the file, not a number in the report.
+fn read_eval(path: &Path, key: &str, horizon: usize) -> Result<Option<EvalMetrics>> {
+    let m = store::read_record::<EvalMetrics>(path, key)?;
+    if let Some(m) = &m {
+        m.check(horizon).map_err(|message| ExpError::Corrupt {
+            path: path.to_path_buf(),
+            message,
+        })?;
+    }
+    Ok(m)
+}
+
+/// The record of a trained cell, with a finite non-negative training time.
+fn read_trained(path: &Path, key: &str) -> Result<Option<Trained>> {
+    let t = store::read_record::<Trained>(path, key)?;
+    if let Some(t) = &t
+        && !(t.fit.seconds.is_finite() && t.fit.seconds >= 0.0)
+    {
+        return Err(ExpError::Corrupt {
+            path: path.to_path_buf(),
+            message: format!(
+                "`fit.seconds` is {}: expected a finite time >= 0",
+                t.fit.seconds
+            ),
+        });
+    }
+    Ok(t)
+}
+
 /// The planned cells: each distinct model of the selected experiments × seeds (the untrained
 /// reference only once), with the union of the test sets its experiments need.
 pub fn plan(profile: &Profile, experiments: &[Experiment], seeds: usize) -> Vec<CellResult> {
@@ -505,11 +535,11 @@ fn run_cell(
     let mut stored = BTreeMap::new();
     for &set in sets {
         let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
-        if let Some(m) = store::read_record::<EvalMetrics>(&path, &eval_key)? {
+        if let Some(m) = read_eval(&path, &eval_key, profile.protocol.eval_horizon)? {
             stored.insert(set, m);
         }
     }
-    let trained = store::read_record::<Trained>(&trained_path, key)?;
+    let trained = read_trained(&trained_path, key)?;
     if let Some(t) = &trained
         && stored.len() == sets.len()
     {
@@ -698,7 +728,7 @@ fn collect_cell(
     let keys = CellKeys::of(ctx, cell)?;
     let (key, dir) = (&keys.key, &keys.dir);
     cell.key = key.clone();
-    let Some(trained) = store::read_record::<Trained>(&dir.join("trained.json"), key)? else {
+    let Some(trained) = read_trained(&dir.join("trained.json"), key)? else {
         return Ok(Some(if dir.join("model").exists() {
             "report only: training started, not finished yet".into()
         } else {
@@ -708,7 +738,7 @@ fn collect_cell(
     let mut evals = BTreeMap::new();
     for &set in sets {
         let (path, eval_key) = keys.eval(set, profile.protocol.eval_batch)?;
-        match store::read_record::<EvalMetrics>(&path, &eval_key)? {
+        match read_eval(&path, &eval_key, profile.protocol.eval_horizon)? {
             Some(m) => {
                 evals.insert(set.to_string(), m);
             }

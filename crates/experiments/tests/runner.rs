@@ -570,3 +570,87 @@ fn an_out_that_is_a_file_is_refused_up_front() {
     }
     assert_eq!(std::fs::read(&file).unwrap(), b"not a directory");
 }
+
+/// A stored evaluation record edited by hand (a negative error, a shorter horizon, a score
+/// above 1) was reported as it stood; it is an error naming the file.
+#[test]
+fn implausible_records_are_named_not_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let d = data(&p);
+    let o = RunOptions {
+        only: vec![smg_experiments::experiments::Experiment::Baseline],
+        ..opts(dir.path())
+    };
+    runner::run_with_data(&p, &d, &o).unwrap();
+    let record = walk(dir.path())
+        .into_iter()
+        .find(|f| f.to_string_lossy().contains("/lstm") && f.ends_with("eval-testset0.json"))
+        .expect("an LSTM evaluation record");
+    let text = std::fs::read_to_string(&record).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let edits: [(&str, Box<dyn Fn(&mut serde_json::Value)>); 3] = [
+        (
+            "error of -",
+            Box::new(|v| v["body"]["steps"]["per_step"][0] = serde_json::json!(-1.0)),
+        ),
+        (
+            "`horizon` has 5 steps",
+            Box::new(|v| v["body"]["horizon"] = serde_json::json!(5)),
+        ),
+        (
+            "`mm2_factor` is -5",
+            Box::new(|v| v["body"]["mm2_factor"] = serde_json::json!(-5.0)),
+        ),
+    ];
+    for (want, edit) in edits {
+        let mut bad = v.clone();
+        edit(&mut bad);
+        std::fs::write(&record, bad.to_string()).unwrap();
+        let o = RunOptions {
+            report_only: true,
+            ..o.clone()
+        };
+        let res = runner::run_with_data(&p, &d, &o).unwrap();
+        let lstm = res
+            .cells
+            .iter()
+            .find(|c| c.spec.kind == smg_experiments::registry::ModelKind::Lstm)
+            .unwrap();
+        match &lstm.status {
+            CellStatus::Failed { message } => {
+                assert!(message.contains("eval-testset0.json"), "{message}");
+                assert!(message.contains(want), "{want}: {message}");
+            }
+            other => panic!("{want}: {other:?}"),
+        }
+        assert!(lstm.evals.is_empty());
+    }
+    std::fs::write(&record, text).unwrap();
+    runner::run_with_data(
+        &p,
+        &d,
+        &RunOptions {
+            report_only: true,
+            ..o
+        },
+    )
+    .unwrap();
+}
+
+/// Every file below `dir`.
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
