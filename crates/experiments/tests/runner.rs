@@ -589,23 +589,26 @@ fn implausible_records_are_named_not_reported() {
         .expect("an LSTM evaluation record");
     let text = std::fs::read_to_string(&record).unwrap();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let edits: [(&str, Box<dyn Fn(&mut serde_json::Value)>); 3] = [
+    let edits = [
         (
             "error of -",
-            Box::new(|v| v["body"]["steps"]["per_step"][0] = serde_json::json!(-1.0)),
+            "/body/steps/per_step/0",
+            serde_json::json!(-1.0),
         ),
         (
             "`horizon` has 5 steps",
-            Box::new(|v| v["body"]["horizon"] = serde_json::json!(5)),
+            "/body/horizon",
+            serde_json::json!(5),
         ),
         (
             "`mm2_factor` is -5",
-            Box::new(|v| v["body"]["mm2_factor"] = serde_json::json!(-5.0)),
+            "/body/mm2_factor",
+            serde_json::json!(-5.0),
         ),
     ];
-    for (want, edit) in edits {
+    for (want, at, value) in edits {
         let mut bad = v.clone();
-        edit(&mut bad);
+        *bad.pointer_mut(at).unwrap() = value;
         std::fs::write(&record, bad.to_string()).unwrap();
         let o = RunOptions {
             report_only: true,
