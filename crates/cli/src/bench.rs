@@ -78,6 +78,16 @@ fn validate(a: &TrainStepArgs) -> Result<()> {
         ("--threads", a.threads, 1),
         ("--steps", a.steps, 1),
     ])?;
+    // Upper bounds named as the flags (they were reported as fields of the model's
+    // configuration: `edge_types = 9`, `bench.steps`).
+    for (flag, v, max) in [
+        ("--edge-types", a.edge_types, smg_gnn::MAX_EDGE_TYPES),
+        ("--steps", a.steps, smg_gnn::bench::MAX_STEPS),
+    ] {
+        if v > max {
+            bail!("{flag} {v}: expected at most {max}");
+        }
+    }
     if a.threads > MAX_THREADS {
         // 10^5 threads took minutes to create (a hang) for shards that never used them
         bail!("--threads {}: expected at most {MAX_THREADS}", a.threads);

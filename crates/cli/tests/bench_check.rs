@@ -121,6 +121,10 @@ fn bench_options_that_cannot_be_timed_as_asked_are_refused() {
         // The default shard count is the thread count: the message names --threads.
         (&["--batch", "1", "--threads", "2"][..], "--threads 2"),
         (&["--dec-frames", "1"][..], "--dec-frames 1"),
+        (
+            &["--edge-types", "9"][..],
+            "--edge-types 9: expected at most 8",
+        ),
         // 10^5 threads were created for minutes (a hang)
         (
             &["--threads", "100000", "--shards", "1"][..],
@@ -152,4 +156,10 @@ fn bench_options_that_cannot_be_timed_as_asked_are_refused() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{a:?}: {err}");
     }
+    let out = smg(&["bench", "train-step", "--steps", "1000001"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--steps 1000001: expected at most 1000000"),
+        "{err}"
+    );
 }
