@@ -729,7 +729,14 @@ fn collect_cell(
     let (key, dir) = (&keys.key, &keys.dir);
     cell.key = key.clone();
     let Some(trained) = read_trained(&dir.join("trained.json"), key)? else {
-        return Ok(Some(if dir.join("model").exists() {
+        return Ok(Some(if dir.join("trained.json").is_file() {
+            // a record under another key: copied from another cell, or of other code
+            format!(
+                "report only: {} is the record of another cell or code version (not this \
+                 cell's key {key})",
+                dir.join("trained.json").display()
+            )
+        } else if dir.join("model").exists() {
             "report only: training started, not finished yet".into()
         } else {
             "report only: not started yet".into()

@@ -630,15 +630,30 @@ fn implausible_records_are_named_not_reported() {
         assert!(lstm.evals.is_empty());
     }
     std::fs::write(&record, text).unwrap();
-    runner::run_with_data(
-        &p,
-        &d,
-        &RunOptions {
-            report_only: true,
-            ..o
-        },
-    )
-    .unwrap();
+    let ro = RunOptions {
+        report_only: true,
+        ..o
+    };
+    let res = runner::run_with_data(&p, &d, &ro).unwrap();
+    assert!(res.cells.iter().all(|c| c.status == CellStatus::Done));
+    // another cell's training record copied over this one's: said so, not "training started"
+    let trained = record.with_file_name("trained.json");
+    let other = walk(dir.path())
+        .into_iter()
+        .find(|f| f.to_string_lossy().contains("/mlp") && f.ends_with("trained.json"))
+        .expect("an MLP training record");
+    std::fs::copy(&other, &trained).unwrap();
+    let res = runner::run_with_data(&p, &d, &ro).unwrap();
+    let lstm = res
+        .cells
+        .iter()
+        .find(|c| c.spec.kind == smg_experiments::registry::ModelKind::Lstm)
+        .unwrap();
+    assert!(
+        matches!(&lstm.status, CellStatus::NotRun { reason } if reason.contains("record of another cell")),
+        "{:?}",
+        lstm.status
+    );
 }
 
 /// Every file below `dir`.
