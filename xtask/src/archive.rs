@@ -590,6 +590,16 @@ fn prune_and_list(
 /// profile root `run` where the archive is further along.
 pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
     let mut s = Summary::default();
+    // one error, not one per cell
+    for dir in run.ancestors().filter(|d| d.exists()).take(1) {
+        if !dir.is_dir() {
+            bail!(
+                "{}: a file where the run's directory (or a parent of it) should be; restore \
+                 into a directory (--out)",
+                dir.display()
+            );
+        }
+    }
     let cells_dir = archive.join("cells");
     if !cells_dir.is_dir() {
         bail!(
@@ -1162,6 +1172,17 @@ mod tests {
             r.errors
         );
         assert!(!back.path().join("cells/mlp/backup").exists());
+        // a run directory (or its parent) that is a file: one error naming it
+        let file = back.path().join("a-file");
+        std::fs::write(&file, "x").unwrap();
+        let e = format!(
+            "{:#}",
+            restore(arch.path(), &file.join("tiny")).unwrap_err()
+        );
+        assert!(
+            e.contains("a-file: a file where the run's directory"),
+            "{e}"
+        );
     }
 
     /// A damaged or foreign record file is neither shown as finished nor carried: it is named.
