@@ -66,10 +66,11 @@ enum Cmd {
         /// same for every value.
         #[arg(long)]
         jobs: Option<NonZeroUsize>,
-        /// Train and evaluate nothing: write the report from the cells already finished under
-        /// --out (unfinished ones appear as not run). Reads only, so it is safe while another
-        /// run of the same checkout trains into the same directory — e.g. to look at a
-        /// `paper` run that takes days.
+        /// Train and evaluate nothing: write the report (report.md, results.json, tables/,
+        /// figures/, all atomically) from the cells already finished under --out (unfinished
+        /// ones appear as not run). It reads the cells and writes only the report files, so it
+        /// is safe while another run of the same checkout trains into the same directory —
+        /// e.g. to look at a `paper` run that takes days.
         #[arg(long)]
         report_only: bool,
     },
