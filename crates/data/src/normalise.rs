@@ -195,23 +195,37 @@ impl Normalisation {
 
     /// Normalises a state buffer in place; its length must be a multiple of Ds and its last
     /// axis the state dimension (any `[…, Ds]` layout).
-    pub fn normalise_state(&self, values: &mut [f32]) {
-        let per = self.per_dim();
-        for chunk in values.chunks_mut(per.len().max(1)) {
-            for (v, r) in chunk.iter_mut().zip(&per) {
-                *v = r.normalise(*v as f64) as f32;
-            }
-        }
+    ///
+    /// # Errors
+    /// [`DataError::InvalidArgument`] (nothing changed) if the length is not a multiple of
+    /// Ds: a trailing partial vector was normalised by the first dimensions' ranges.
+    pub fn normalise_state(&self, values: &mut [f32]) -> Result<()> {
+        self.map_state(values, MinMax::normalise)
     }
 
-    /// Inverse of [`Normalisation::normalise_state`].
-    pub fn denormalise_state(&self, values: &mut [f32]) {
+    /// Inverse of [`Normalisation::normalise_state`] (the same errors).
+    pub fn denormalise_state(&self, values: &mut [f32]) -> Result<()> {
+        self.map_state(values, MinMax::denormalise)
+    }
+
+    fn map_state(&self, values: &mut [f32], f: fn(&MinMax, f64) -> f64) -> Result<()> {
         let per = self.per_dim();
-        for chunk in values.chunks_mut(per.len().max(1)) {
+        if values.is_empty() {
+            return Ok(());
+        }
+        if per.is_empty() || !values.len().is_multiple_of(per.len()) {
+            return Err(DataError::InvalidArgument {
+                field: "state values",
+                expected: format!("a multiple of the {} state dims", per.len()),
+                found: format!("{} values", values.len()),
+            });
+        }
+        for chunk in values.chunks_mut(per.len()) {
             for (v, r) in chunk.iter_mut().zip(&per) {
-                *v = r.denormalise(*v as f64) as f32;
+                *v = f(r, *v as f64) as f32;
             }
         }
+        Ok(())
     }
 
     /// Normalises an actions buffer in place (no-op without an action range).
@@ -276,7 +290,7 @@ impl Dataset {
         }
         let norm = self.normalisation().ok_or(DataError::NoNormalisation)?;
         let mut parts: DatasetParts = self.clone().into_parts();
-        norm.normalise_state(&mut parts.state);
+        norm.normalise_state(&mut parts.state)?;
         norm.normalise_actions(&mut parts.actions);
         zero_absent(&mut parts);
         parts.units = Units::Normalised;
@@ -293,7 +307,7 @@ impl Dataset {
         }
         let norm = self.normalisation().ok_or(DataError::NoNormalisation)?;
         let mut parts: DatasetParts = self.clone().into_parts();
-        norm.denormalise_state(&mut parts.state);
+        norm.denormalise_state(&mut parts.state)?;
         norm.denormalise_actions(&mut parts.actions);
         zero_absent(&mut parts);
         parts.units = Units::Original;
@@ -401,6 +415,21 @@ mod tests {
         let sq_norm = (a - b).powi(2);
         assert!((sq_norm * r.squared_error_factor() - 1.0).abs() < 1e-12);
         assert_eq!(r.denormalise(r.normalise(12.5)), 12.5);
+    }
+
+    #[test]
+    fn a_state_buffer_of_a_partial_vector_is_refused_unchanged() {
+        let n = Normalisation::fit(&two_quantities()).unwrap();
+        let d = n.per_dim().len();
+        let mut v = vec![0.5f32; d + 1];
+        assert!(n.normalise_state(&mut v).is_err());
+        assert!(n.denormalise_state(&mut v).is_err());
+        assert!(v.iter().all(|&x| x == 0.5));
+        let mut ok = vec![0.5f32; 2 * d];
+        n.normalise_state(&mut ok).unwrap();
+        n.denormalise_state(&mut ok).unwrap();
+        assert!(ok.iter().all(|&x| (x - 0.5).abs() < 1e-4), "{ok:?}");
+        n.normalise_state(&mut []).unwrap();
     }
 
     #[test]

@@ -313,7 +313,7 @@ fn graph_scores(
                 norm_pos.extend_from_slice(ds.state_at(w.sample, frame, n));
             }
             if let Some(nm) = ds.normalisation() {
-                nm.denormalise_state(&mut norm_pos);
+                nm.denormalise_state(&mut norm_pos)?;
             }
             let positions = (0..d.nodes)
                 .map(|n| {

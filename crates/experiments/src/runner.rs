@@ -805,7 +805,7 @@ fn truth_graph(ds: &smg_data::Dataset, spec: &WindowSpec) -> Option<eval::GraphE
         .flat_map(|n| ds.state_at(0, frame, n).to_vec())
         .collect();
     if let Some(nm) = ds.normalisation() {
-        nm.denormalise_state(&mut pos);
+        nm.denormalise_state(&mut pos).ok()?;
     }
     if d.state_dims < 2 {
         return None;

@@ -301,7 +301,7 @@ pub fn predict(
     let mut pred = model.predict(&fb.input)?;
     fb.input.check_prediction(model.name(), &pred)?;
     let mut truth = fb.target;
-    rec.normalisation.denormalise_state(&mut pred.data);
-    rec.normalisation.denormalise_state(&mut truth.data);
+    rec.normalisation.denormalise_state(&mut pred.data)?;
+    rec.normalisation.denormalise_state(&mut truth.data)?;
     Ok((pred, truth))
 }
