@@ -134,11 +134,13 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!(
-                    "{}: median {:.1} ms per step (min {:.1} ms), {:.1} GFLOP per step, {:.1} GFLOP/s, {} parameters, tape {:.0} MiB{}",
+                    "{} ({} decoder context + {} predicted frames): median {:.1} ms per step (min {:.1} ms), {:.1} GFLOP per step, {:.1} GFLOP/s, {} parameters, tape {:.0} MiB{}",
                     match a.model {
                         BenchModel::NriRnn => "nri-rnn",
                         BenchModel::NriMlp => "nri-mlp",
                     },
+                    r.decoder_context_frames,
+                    r.predicted_frames,
                     r.median_ms,
                     r.min_ms,
                     r.gflop_per_step,

@@ -45,7 +45,12 @@ fn bench_train_step_prints_json_with_median() {
     assert!(v["median_ms"].as_f64().unwrap() > 0.0);
     assert!(v["gflop_per_step"].as_f64().unwrap() > 0.0);
     assert_eq!(v["settings"]["shards"], 2);
-    // Bad sizes are an error, not a panic.
+    // the burn-in the decoder got (fewer than 5 when --dec-frames leaves less) is shown
+    let (ctx, pred) = (
+        v["decoder_context_frames"].as_u64().unwrap(),
+        v["predicted_frames"].as_u64().unwrap(),
+    );
+    assert_eq!(ctx + pred, v["settings"]["dec_frames"].as_u64().unwrap());
     let out = smg(&["bench", "train-step", "--dec-frames", "1", "--steps", "1"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("error"));

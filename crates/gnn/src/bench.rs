@@ -76,6 +76,11 @@ pub struct TrainStepResult {
     pub settings: TrainStepBench,
     /// Parameters of the model.
     pub params: usize,
+    /// Decoder frames given as ground truth (the RNN decoder's burn-in: 5, fewer when
+    /// `dec_frames` leaves less; 1 for the MLP decoder).
+    pub decoder_context_frames: usize,
+    /// Decoder frames predicted (`dec_frames` − the context).
+    pub predicted_frames: usize,
     /// Median wall time of a step, ms.
     pub median_ms: f64,
     /// Fastest step, ms.
@@ -330,6 +335,8 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
     Ok(TrainStepResult {
         settings: b.clone(),
         params: store.num_params(),
+        decoder_context_frames: context,
+        predicted_frames: horizon,
         median_ms: median * 1e3,
         min_ms: times[0] * 1e3,
         cpu_ms_per_step,
