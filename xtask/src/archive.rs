@@ -591,14 +591,14 @@ fn prune_and_list(
 pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
     let mut s = Summary::default();
     // one error, not one per cell
-    for dir in run.ancestors().filter(|d| d.exists()).take(1) {
-        if !dir.is_dir() {
-            bail!(
-                "{}: a file where the run's directory (or a parent of it) should be; restore \
-                 into a directory (--out)",
-                dir.display()
-            );
-        }
+    if let Some(dir) = run.ancestors().find(|d| d.exists())
+        && !dir.is_dir()
+    {
+        bail!(
+            "{}: a file where the run's directory (or a parent of it) should be; restore into \
+             a directory (--out)",
+            dir.display()
+        );
     }
     let cells_dir = archive.join("cells");
     if !cells_dir.is_dir() {
