@@ -629,16 +629,74 @@ pub fn figures(
     Ok(out)
 }
 
+/// The tables and figures of experiment `e`, in the report's order (a table's files are
+/// `tables/<id>.{csv,json}`; a figure is `figures/<id>.svg` and its data the table of its id).
+pub fn artifact_ids(e: Experiment) -> &'static [&'static str] {
+    match e {
+        Experiment::Baseline => &["table6_1", "fig6_3"],
+        Experiment::Ablation => &["fig6_4"],
+        Experiment::Connectivity => &["table6_2", "fig6_5"],
+        Experiment::PredictionStep => &["fig6_6"],
+        Experiment::EdgeTypes => &["table6_3"],
+    }
+}
+
+/// Removes the table and figure files of `dir` that this report did not write: those of
+/// experiments not in the run (`--only`) and figures not drawn this time. They were an earlier
+/// run's, beside a `report.md` and `results.json` that no longer describe them. Only the
+/// report's own file names are touched; the cells' records, from which any report is drawn
+/// again (`--report-only`), stay.
+fn remove_stale(dir: &Path, written: &[PathBuf]) -> Result<()> {
+    for e in crate::experiments::ALL_EXPERIMENTS {
+        for id in artifact_ids(e) {
+            // a figure's data are a table of the same id
+            let files = [
+                dir.join("tables").join(format!("{id}.csv")),
+                dir.join("tables").join(format!("{id}.json")),
+                dir.join("figures").join(format!("{id}.svg")),
+            ];
+            for f in files.iter().filter(|f| !written.contains(f)) {
+                match std::fs::remove_file(f) {
+                    Ok(()) => {}
+                    Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(err) => return Err(crate::error::ExpError::io("remove stale", f, err)),
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Writes `report.md`, `tables/*.{csv,json}`, `figures/*.svg`, `results.json` and
-/// `config.json` into `dir`. Returns the report path.
+/// `config.json` into `dir`. Returns the report path. Table and figure files that an earlier
+/// report left in `dir` and this one does not write (another `--only` selection, a figure not
+/// drawn this time) are removed, so that every file there belongs to this report.
 pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
     let tables = tables(res);
     let tdir = dir.join("tables");
+    let mut written = Vec::new();
     for t in &tables {
-        store::write_atomic(&tdir.join(format!("{}.csv", t.id)), t.csv().as_bytes())?;
-        store::write_json(&tdir.join(format!("{}.json", t.id)), t)?;
+        let (csv, json) = (
+            tdir.join(format!("{}.csv", t.id)),
+            tdir.join(format!("{}.json", t.id)),
+        );
+        store::write_atomic(&csv, t.csv().as_bytes())?;
+        store::write_json(&json, t)?;
+        written.extend([csv, json]);
     }
     let figs = figures(res, &dir.join("figures"))?;
+    for (id, f) in &figs {
+        let path = dir.join("figures").join(format!("{id}.svg"));
+        // "drawn with the ground truth only": written, with a note
+        let drawn = match f {
+            Ok(_) => true,
+            Err(why) => why.starts_with("drawn"),
+        };
+        if drawn {
+            written.push(path);
+        }
+    }
+    remove_stale(dir, &written)?;
     store::write_json(&dir.join("results.json"), res)?;
     let profile_toml = res.profile.to_toml()?;
     store::write_json(
@@ -739,14 +797,7 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
     }
     for e in &res.experiments {
         let _ = writeln!(md, "## {}\n", e.title());
-        let ids: &[&str] = match e {
-            Experiment::Baseline => &["table6_1", "fig6_3"],
-            Experiment::Ablation => &["fig6_4"],
-            Experiment::Connectivity => &["table6_2", "fig6_5"],
-            Experiment::PredictionStep => &["fig6_6"],
-            Experiment::EdgeTypes => &["table6_3"],
-        };
-        for id in ids {
+        for id in artifact_ids(*e) {
             if let Some(t) = tables.iter().find(|t| t.id == *id) {
                 let _ = writeln!(md, "{}\n", t.markdown());
                 let _ = writeln!(md, "(data: `tables/{id}.csv`, `tables/{id}.json`)\n");

@@ -394,9 +394,9 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
         root: &root,
         code: &opts.code,
     };
-    if !opts.report_only {
-        check_configurations(&ctx, &cells)?;
-    }
+    // --report-only too: a misspelt extra changes its cells' keys, and they would be reported
+    // as not started rather than as misconfigured.
+    check_configurations(&ctx, &cells)?;
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));
     let run_one = |cell: &mut CellResult| {

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use smg_experiments::data::{SuiteData, TEST_SETS};
+use smg_experiments::experiments::Experiment;
 use smg_experiments::profile::Profile;
 use smg_experiments::regress::{self, ClaimStatus, Fixture, Tolerances};
 use smg_experiments::runner::{self, CellStatus, RunOptions};
@@ -325,6 +326,25 @@ fn report_has_every_table_marks_missing_rows_and_draws_figures() {
         serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
     assert_eq!(cfg["revision"], "test");
     assert_eq!(cfg["profile"]["protocol"]["context"], 10);
+
+    // A later report of fewer experiments (--only) leaves no table or figure of the others
+    // beside it; files that are not the report's own stay.
+    std::fs::write(out.join("tables/notes.txt"), "mine").unwrap();
+    let only = runner::RunResults {
+        experiments: vec![Experiment::EdgeTypes],
+        ..res.clone()
+    };
+    report::write(&only, &out).unwrap();
+    let mut left: Vec<String> = ["tables", "figures"]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(out.join(d)).unwrap())
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["notes.txt", "table6_3.csv", "table6_3.json"]);
+    // and the full report writes them all again
+    report::write(&res, &out).unwrap();
+    assert!(out.join("figures/fig6_5.svg").exists() && out.join("tables/table6_1.csv").exists());
 }
 
 #[test]
@@ -510,18 +530,26 @@ fn a_bad_extra_stops_the_run_before_any_cell_trains() {
     let fam = p.models.get_mut("nri-rnn").unwrap();
     fam.extra = serde_json::from_str(r#"{"model": {"tua": 0.3}}"#).unwrap();
     let d = data(&p);
-    let e = runner::run_with_data(&p, &d, &opts(dir.path()))
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
-    assert!(
-        e.contains("models.nri-rnn.extra") && e.contains("model.tua"),
-        "{e}"
-    );
-    assert!(
-        !dir.path().join("unit").join("cells").exists(),
-        "no cell was started"
-    );
+    // --report-only too: it reported every NRI-rnn cell as "not started yet" (the misspelt
+    // extra changes their keys), hiding the misspelling.
+    for report_only in [false, true] {
+        let o = RunOptions {
+            report_only,
+            ..opts(dir.path())
+        };
+        let e = runner::run_with_data(&p, &d, &o)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.contains("models.nri-rnn.extra") && e.contains("model.tua"),
+            "report_only {report_only}: {e}"
+        );
+        assert!(
+            !dir.path().join("unit").join("cells").exists(),
+            "no cell was started"
+        );
+    }
 }
 
 /// `--seeds` out of range is named as the flag (1001 was reported as the profile's `seeds`).
