@@ -607,6 +607,9 @@ pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
             cells_dir.display()
         );
     }
+    // Restoring under a running run would replace checkpoints it is writing: refused while
+    // a run holds the directory (and no run starts while this restores).
+    let _lock = smg_experiments::store::DirLock::acquire(run)?;
     for slug in read_dirs(&cells_dir)? {
         for cell in read_dirs(&cells_dir.join(&slug))? {
             let rel = Path::new("cells").join(&slug).join(&cell);
@@ -897,6 +900,23 @@ mod tests {
         assert_eq!(s.copied.len(), 2, "{:?}", s.copied);
         let again = restore(arch.path(), run.path()).unwrap();
         assert!(again.copied.is_empty(), "{:?}", again.copied);
+    }
+
+    #[test]
+    fn restore_into_a_running_run_is_refused_and_changes_nothing() {
+        let (run, arch, busy) = (
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+        );
+        let cells = run_dir(run.path());
+        save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let held = smg_experiments::store::DirLock::acquire(busy.path()).unwrap();
+        let e = format!("{:#}", restore(arch.path(), busy.path()).unwrap_err());
+        assert!(e.contains("in use by another run"), "{e}");
+        assert!(!busy.path().join("cells").exists());
+        drop(held);
+        assert_eq!(restore(arch.path(), busy.path()).unwrap().copied.len(), 2);
     }
 
     #[test]

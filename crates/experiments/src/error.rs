@@ -88,6 +88,20 @@ pub enum ExpError {
         /// The missing data file.
         path: PathBuf,
     },
+    /// Another process is running the experiments into the same results directory (it holds
+    /// the directory's lock file).
+    #[error(
+        "{dir} is in use by another run ({holder}; lock file {lock}): wait for it to finish or \
+         stop it; `--report-only` and `cargo xtask archive status` read a running run safely"
+    )]
+    Busy {
+        /// The results directory (`<out>/<profile>`).
+        dir: PathBuf,
+        /// The lock file.
+        lock: PathBuf,
+        /// Who holds it, as far as the lock file says (`process 1234 on host`).
+        holder: String,
+    },
     /// A figure could not be drawn.
     #[error("figure {path}: {message}")]
     Plot {

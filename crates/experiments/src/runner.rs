@@ -345,6 +345,13 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
             ));
         }
     }
+    // One run at a time per results directory, from before its data are made (a reader,
+    // --report-only, takes no lock).
+    let lock = if opts.report_only {
+        None
+    } else {
+        Some(store::DirLock::acquire(&root)?)
+    };
     let ui = Ui::new(opts.progress);
     let bar = ui.bar(0, "data  {bar:30.cyan} {pos}/{len} samples {msg}");
     let data = if opts.report_only {
@@ -353,11 +360,23 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
         SuiteData::prepare(&profile.data, &root.join("data"), &opts.code, &bar)?
     };
     bar.finish_and_clear();
-    run_with_data(profile, &data, opts)
+    run_prepared(profile, &data, opts, lock.is_some())
 }
 
-/// Runs the experiments on prepared data (tests use small synthetic sets).
+/// Runs the experiments on prepared data (tests use small synthetic sets). Like [`run`], a
+/// real run (not `--report-only`) holds `<out>/<profile>`'s [`store::DirLock`] while it
+/// trains: a second run into the same directory is [`ExpError::Busy`].
 pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> Result<RunResults> {
+    run_prepared(profile, data, opts, false)
+}
+
+/// [`run_with_data`]; `locked`: the caller holds the directory's lock already.
+fn run_prepared(
+    profile: &Profile,
+    data: &SuiteData,
+    opts: &RunOptions,
+    locked: bool,
+) -> Result<RunResults> {
     let mut profile = profile.clone();
     if let Some(s) = opts.seeds {
         if s == 0 || s > crate::profile::MAX_SEEDS {
@@ -397,6 +416,11 @@ pub fn run_with_data(profile: &Profile, data: &SuiteData, opts: &RunOptions) -> 
     // --report-only too: a misspelt extra changes its cells' keys, and they would be reported
     // as not started rather than as misconfigured.
     check_configurations(&ctx, &cells)?;
+    let _lock = if locked || opts.report_only {
+        None
+    } else {
+        Some(store::DirLock::acquire(&root)?)
+    };
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));
     let run_one = |cell: &mut CellResult| {

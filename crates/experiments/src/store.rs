@@ -102,6 +102,74 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     write_atomic(path, format!("{text}\n").as_bytes())
 }
 
+/// The name of a results directory's lock file (in `<out>/<profile>/`).
+pub const LOCK_FILE: &str = ".run.lock";
+
+/// Exclusive use of a results directory (`<out>/<profile>`) by one run, for as long as the
+/// value lives: an operating-system lock ([`std::fs::File::try_lock`]) on its
+/// [`LOCK_FILE`], which the system releases when the process ends however it ends, so a
+/// crashed or killed run never leaves the directory locked. The file also names the holder
+/// (process id and host) for the message of a second run.
+///
+/// Two runs into one directory would train the same cells twice over and interleave their
+/// checkpoint files; readers (`--report-only`, `archive status`, `archive save`) do not lock.
+#[derive(Debug)]
+pub struct DirLock {
+    _file: std::fs::File,
+}
+
+impl DirLock {
+    /// Takes the lock of `dir` (created if missing), or [`ExpError::Busy`] naming the holder
+    /// when another process has it. Never waits.
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        use std::io::{Read, Seek, Write};
+        std::fs::create_dir_all(dir).map_err(|e| ExpError::io("create directory", dir, e))?;
+        let path = dir.join(LOCK_FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| ExpError::io("open lock file", &path, e))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut text = String::new();
+                let _ = file.read_to_string(&mut text);
+                let holder = text.trim();
+                return Err(ExpError::Busy {
+                    dir: dir.to_path_buf(),
+                    lock: path,
+                    holder: if holder.is_empty() {
+                        "a process that has not written its id yet".into()
+                    } else {
+                        holder.chars().take(200).collect()
+                    },
+                });
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(ExpError::io("lock", &path, e));
+            }
+        }
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_default();
+        let holder = if host.is_empty() {
+            format!("process {}", std::process::id())
+        } else {
+            format!("process {} on {host}", std::process::id())
+        };
+        // Informative only: the lock is the system's, not the file's content.
+        let _ = file
+            .set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| file.write_all(holder.as_bytes()))
+            .and_then(|()| file.flush());
+        Ok(Self { _file: file })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -129,5 +197,36 @@ mod tests {
         // no temporary files are left behind
         let names: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().collect();
         assert_eq!(names.len(), 1);
+    }
+
+    #[test]
+    fn a_directory_lock_is_exclusive_names_its_holder_and_is_released_on_drop() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("paper");
+        let held = DirLock::acquire(&run).unwrap();
+        // a second open file description conflicts, within one process too
+        match DirLock::acquire(&run) {
+            Err(ExpError::Busy { dir, lock, holder }) => {
+                assert_eq!(dir, run);
+                assert_eq!(lock, run.join(LOCK_FILE));
+                assert!(
+                    holder.starts_with(&format!("process {}", std::process::id())),
+                    "{holder}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        let msg = DirLock::acquire(&run).unwrap_err().to_string();
+        assert!(
+            msg.contains("in use by another run") && msg.contains("--report-only"),
+            "{msg}"
+        );
+        drop(held);
+        let again = DirLock::acquire(&run).unwrap();
+        drop(again);
+        // a file where the directory should be is an error, not a panic
+        let file = dir.path().join("file");
+        std::fs::write(&file, "x").unwrap();
+        assert!(matches!(DirLock::acquire(&file), Err(ExpError::Io { .. })));
     }
 }

@@ -552,6 +552,33 @@ fn a_bad_extra_stops_the_run_before_any_cell_trains() {
     }
 }
 
+/// A second run into the same results directory is refused while the first holds it
+/// (both would train the same cells and interleave their checkpoints); a report-only reader
+/// goes on, and the directory is free again once the holder is gone.
+#[test]
+fn a_second_run_into_a_busy_directory_is_refused_and_readers_go_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let d = data(&p);
+    let root = dir.path().join("unit");
+    let held = smg_experiments::store::DirLock::acquire(&root).unwrap();
+    match runner::run_with_data(&p, &d, &opts(dir.path())) {
+        Err(ExpError::Busy { dir: busy, .. }) => assert_eq!(busy, root),
+        other => panic!("{:?}", other.map(|_| ())),
+    }
+    assert!(!root.join("cells").exists(), "no cell was started");
+    let ro = RunOptions {
+        report_only: true,
+        ..opts(dir.path())
+    };
+    let partial = runner::run_with_data(&p, &d, &ro).unwrap();
+    assert_eq!(partial.work.trained, 0);
+    drop(held);
+    let res = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert_eq!(res.work.failed, 0);
+    assert!(res.work.trained > 0);
+}
+
 /// `--seeds` out of range is named as the flag (1001 was reported as the profile's `seeds`).
 #[test]
 fn a_seed_count_out_of_range_names_the_flag() {
