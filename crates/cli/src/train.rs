@@ -338,6 +338,8 @@ struct OutBefore {
     model_dir: bool,
     /// Whether the request file existed.
     request: bool,
+    /// Whether the directory's lock file existed.
+    lock: bool,
     /// Size and modification time of the training checkpoint, if one existed.
     checkpoint: Option<(u64, Option<std::time::SystemTime>)>,
 }
@@ -363,6 +365,7 @@ impl OutBefore {
             created,
             model_dir: out.join("model").exists(),
             request: out.join(REQUEST_FILE).exists(),
+            lock: out.join(smg_experiments::store::LOCK_FILE).exists(),
             checkpoint: checkpoint_stamp(out),
         }
     }
@@ -387,6 +390,10 @@ impl OutBefore {
         }
         if !self.request {
             let _ = std::fs::remove_file(out.join(REQUEST_FILE));
+        }
+        if !self.lock {
+            // still held by this process: removing the name leaves the lock to the end
+            let _ = std::fs::remove_file(out.join(smg_experiments::store::LOCK_FILE));
         }
         if !self.model_dir {
             // remove_dir refuses a non-empty directory: nothing but emptiness is removed.
@@ -495,8 +502,26 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             );
         }
     }
+    let req = request(&a, &settings.extra)?;
     let before = OutBefore::look(&a.out);
-    if let Err(e) = guard_resume(&a.out, &request(&a, &settings.extra)?) {
+    if a.out.exists() && !a.out.is_dir() {
+        bail!(
+            "--out {}: expected a directory, found a file",
+            a.out.display()
+        );
+    }
+    // One training at a time in --out: two would interleave their checkpoints and leave a
+    // model directory of mixed files. Held until this function returns.
+    let _lock = match smg_experiments::store::DirLock::acquire(&a.out) {
+        Ok(l) => l,
+        Err(e) => {
+            if !matches!(e, smg_experiments::ExpError::Busy { .. }) {
+                before.undo(&a.out);
+            }
+            return Err(e).with_context(|| format!("--out {}", a.out.display()));
+        }
+    };
+    if let Err(e) = guard_resume(&a.out, &req) {
         // e.g. the request file could not be written after --out was created: the run
         // leaves the file system as it found it
         before.undo(&a.out);

@@ -617,6 +617,51 @@ fn refused_training_settings_of_a_config_file_are_named() {
     );
 }
 
+/// A second `smg train` into an `--out` that a training holds is refused naming it, and
+/// touches nothing there; once free, the same command trains.
+#[test]
+fn a_training_into_a_busy_out_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 4, 2, 20);
+    let out = d.join("m");
+    let args = [
+        "train",
+        "--model",
+        "mlp",
+        "--train",
+        s(&train),
+        "--valid",
+        s(&valid),
+        "--context",
+        "6",
+        "--hidden",
+        "4",
+        "--epochs",
+        "1",
+        "--out",
+        s(&out),
+    ];
+    let held = smg_experiments::store::DirLock::acquire(&out).unwrap();
+    let e = fails(&args);
+    assert!(
+        e.contains("in use by another run") && e.contains(s(&out)),
+        "{e}"
+    );
+    let left: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(
+        left,
+        [smg_experiments::store::LOCK_FILE],
+        "only the holder's lock"
+    );
+    drop(held);
+    ok(&args);
+    assert!(out.join("model").is_dir());
+}
+
 /// The `&str`s of `v`.
 fn refs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
