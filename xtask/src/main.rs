@@ -493,9 +493,8 @@ fn run(profile: &Profile, path: &Path, opts: &RunOptions) -> anyhow::Result<(Run
     println!("{}", profile.to_toml().context("printing the profile")?);
     println!("git revision: {}", opts.revision);
     let t0 = Instant::now();
-    let res = runner::run(profile, opts).context("running the experiments")?;
-    let dir = opts.out.join(&res.profile.name);
-    let report = report::write(&res, &dir).context("writing the report")?;
+    // the report is written under the run's directory lock
+    let (res, report) = runner::run_and_report(profile, opts).context("running the experiments")?;
     let w = &res.work;
     println!(
         "finished in {:.1} s: {} trained, {} loaded, {} evaluations computed, {} reused, {} cells not run, {} failed",

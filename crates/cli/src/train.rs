@@ -374,6 +374,10 @@ impl OutBefore {
     /// model record exists). Only ever removes the request file this run wrote and directories
     /// that are empty.
     fn undo(&self, out: &Path) {
+        if !self.lock {
+            // still held by this process: removing the name leaves the lock to the end
+            let _ = std::fs::remove_file(out.join(smg_experiments::store::LOCK_FILE));
+        }
         let started = out.join(standalone::MODEL_RECORD).is_file()
             || out.join("model").join(TRAIN_CHECKPOINT).is_file();
         if started {
@@ -390,10 +394,6 @@ impl OutBefore {
         }
         if !self.request {
             let _ = std::fs::remove_file(out.join(REQUEST_FILE));
-        }
-        if !self.lock {
-            // still held by this process: removing the name leaves the lock to the end
-            let _ = std::fs::remove_file(out.join(smg_experiments::store::LOCK_FILE));
         }
         if !self.model_dir {
             // remove_dir refuses a non-empty directory: nothing but emptiness is removed.

@@ -498,12 +498,24 @@ fn a_refused_resume_of_an_old_training_leaves_its_settings_free() {
         smg(&v.iter().map(String::as_str).collect::<Vec<_>>())
     };
     assert!(run("mlp").status.success());
-    // A training of an older `smg train`: no request file.
+    // A training of an older `smg train`: no request file, no lock file.
     let request = out.join("smg-train-request.json");
     std::fs::remove_file(&request).unwrap();
-    // Another model into it: refused by the checkpoint, and the request it wrote goes again.
+    std::fs::remove_file(out.join(smg_experiments::store::LOCK_FILE)).unwrap();
+    let listing = |p: &Path| {
+        let mut v: Vec<_> = std::fs::read_dir(p)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        v.sort();
+        v
+    };
+    let before = listing(&out);
+    // Another model into it: refused by the checkpoint, and the request and lock file it
+    // wrote go again.
     assert!(!run("lstm").status.success());
     assert!(!request.exists(), "the refused run's request stayed behind");
+    assert_eq!(listing(&out), before);
     // The training's own settings still resume it (they used to be refused as a change).
     let again = run("mlp");
     assert!(

@@ -88,19 +88,22 @@ pub enum ExpError {
         /// The missing data file.
         path: PathBuf,
     },
-    /// Another process is running the experiments into the same results directory (it holds
-    /// the directory's lock file).
+    /// Another process works in the same directory (a suite run in `<out>/<profile>`, a
+    /// training in `smg train --out`): it holds the directory's lock file
+    /// ([`crate::store::DirLock`]).
     #[error(
         "{dir} is in use by another run ({holder}; lock file {lock}): wait for it to finish or \
-         stop it; `--report-only` and `cargo xtask archive status` read a running run safely"
+         stop it{hint}"
     )]
     Busy {
-        /// The results directory (`<out>/<profile>`).
+        /// The directory.
         dir: PathBuf,
         /// The lock file.
         lock: PathBuf,
         /// Who holds it, as far as the lock file says (`process 1234 on host`).
         holder: String,
+        /// What the caller may do meanwhile (empty, or starting with `; `).
+        hint: &'static str,
     },
     /// A figure could not be drawn.
     #[error("figure {path}: {message}")]

@@ -492,7 +492,21 @@ fn mean_curve(
     )
 }
 
-/// Draws the figures that have data; returns `(figure id, path or why not drawn)`.
+/// How the note of a figure drawn with part of its data begins ([`figures`] returns it as the
+/// figure's `Err`, the SVG written all the same).
+pub const PARTLY_DRAWN: &str = "drawn with the ground truth only";
+
+/// Whether [`figures`] wrote the SVG of a figure with outcome `f` (drawn fully, or partly
+/// with a note).
+pub fn figure_written(f: &std::result::Result<PathBuf, String>) -> bool {
+    match f {
+        Ok(_) => true,
+        Err(why) => why.starts_with(PARTLY_DRAWN),
+    }
+}
+
+/// Draws the figures that have data; returns `(figure id, path or why not drawn)` (see
+/// [`figure_written`]).
 pub fn figures(
     res: &RunResults,
     dir: &Path,
@@ -597,7 +611,7 @@ pub fn figures(
             Err("no graph available".into())
         } else {
             figures::graph_panels(&path, "Fig. 6.5 — connectivity over the hand's points (red: link, yellow: no link), Testset 0 sample 0", &panels)?;
-            if missing.is_empty() { Ok(path) } else { Err(format!("drawn with the ground truth only; {} not available (NRI not run)", missing.join(", "))) }
+            if missing.is_empty() { Ok(path) } else { Err(format!("{PARTLY_DRAWN}; {} not available (NRI not run)", missing.join(", "))) }
         }));
     }
     if has(Experiment::PredictionStep) {
@@ -641,27 +655,31 @@ pub fn artifact_ids(e: Experiment) -> &'static [&'static str] {
     }
 }
 
+/// Every table a report can write (`tables/<id>.csv` and `.json`).
+pub const TABLE_IDS: [&str; 6] = [
+    "table6_1", "fig6_3", "fig6_4", "table6_2", "fig6_6", "table6_3",
+];
+
+/// Every figure a report can draw (`figures/<id>.svg`).
+pub const FIGURE_IDS: [&str; 4] = ["fig6_3", "fig6_4", "fig6_5", "fig6_6"];
+
 /// Removes the table and figure files of `dir` that this report did not write: those of
 /// experiments not in the run (`--only`) and figures not drawn this time. They were an earlier
 /// run's, beside a `report.md` and `results.json` that no longer describe them. Only the
-/// report's own file names are touched; the cells' records, from which any report is drawn
-/// again (`--report-only`), stay.
+/// names a report writes ([`TABLE_IDS`], [`FIGURE_IDS`]) are touched; the cells' records, from
+/// which any report is drawn again (`--report-only`), stay.
 fn remove_stale(dir: &Path, written: &[PathBuf]) -> Result<()> {
-    for e in crate::experiments::ALL_EXPERIMENTS {
-        for id in artifact_ids(e) {
-            // a figure's data are a table of the same id
-            let files = [
-                dir.join("tables").join(format!("{id}.csv")),
-                dir.join("tables").join(format!("{id}.json")),
-                dir.join("figures").join(format!("{id}.svg")),
-            ];
-            for f in files.iter().filter(|f| !written.contains(f)) {
-                match std::fs::remove_file(f) {
-                    Ok(()) => {}
-                    Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
-                    Err(err) => return Err(crate::error::ExpError::io("remove stale", f, err)),
-                }
-            }
+    let tables = TABLE_IDS
+        .iter()
+        .flat_map(|id| ["csv", "json"].map(|ext| dir.join("tables").join(format!("{id}.{ext}"))));
+    let figures = FIGURE_IDS
+        .iter()
+        .map(|id| dir.join("figures").join(format!("{id}.svg")));
+    for f in tables.chain(figures).filter(|f| !written.contains(f)) {
+        match std::fs::remove_file(&f) {
+            Ok(()) => {}
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(err) => return Err(crate::error::ExpError::io("remove stale", &f, err)),
         }
     }
     Ok(())
@@ -686,14 +704,8 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
     }
     let figs = figures(res, &dir.join("figures"))?;
     for (id, f) in &figs {
-        let path = dir.join("figures").join(format!("{id}.svg"));
-        // "drawn with the ground truth only": written, with a note
-        let drawn = match f {
-            Ok(_) => true,
-            Err(why) => why.starts_with("drawn"),
-        };
-        if drawn {
-            written.push(path);
+        if figure_written(f) {
+            written.push(dir.join("figures").join(format!("{id}.svg")));
         }
     }
     remove_stale(dir, &written)?;
@@ -808,9 +820,7 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
                         let _ = writeln!(md, "![{id}](figures/{id}.svg)\n");
                     }
                     Err(why) => {
-                        if dir.join("figures").join(format!("{id}.svg")).exists()
-                            && why.starts_with("drawn")
-                        {
+                        if figure_written(f) {
                             let _ = writeln!(md, "![{id}](figures/{id}.svg)\n");
                         }
                         let _ = writeln!(md, "_Figure {id}: {why}._\n");

@@ -328,8 +328,31 @@ impl Ui {
     }
 }
 
-/// Generates (or loads) the data and runs the experiments.
+/// What a refused second run may do meanwhile.
+const SUITE_HINT: &str =
+    "; `--report-only` and `cargo xtask archive status` read a running run safely";
+
+/// Generates (or loads) the data and runs the experiments. A real run (not `--report-only`)
+/// holds `<out>/<profile>`'s [`store::DirLock`] while it works; another process holding it is
+/// [`ExpError::Busy`].
 pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
+    run_holding(profile, opts).map(|(res, _lock)| res)
+}
+
+/// [`run`], then [`crate::report::write`] into `<out>/<profile>` while still holding the
+/// directory's lock (so that no other run's report is written between). Returns the results
+/// and the report's path.
+pub fn run_and_report(profile: &Profile, opts: &RunOptions) -> Result<(RunResults, PathBuf)> {
+    let (res, _lock) = run_holding(profile, opts)?;
+    let report = crate::report::write(&res, &opts.out.join(&res.profile.name))?;
+    Ok((res, report))
+}
+
+/// [`run`], returning the lock it holds (`None` for `--report-only`).
+fn run_holding(
+    profile: &Profile,
+    opts: &RunOptions,
+) -> Result<(RunResults, Option<store::DirLock>)> {
     let root = opts.out.join(&profile.name);
     // Found only when the first data set was written (named as a data directory), or with
     // --report-only as "no data of this profile here".
@@ -350,7 +373,7 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
     let lock = if opts.report_only {
         None
     } else {
-        Some(store::DirLock::acquire(&root)?)
+        Some(store::DirLock::acquire_with_hint(&root, SUITE_HINT)?)
     };
     let ui = Ui::new(opts.progress);
     let bar = ui.bar(0, "data  {bar:30.cyan} {pos}/{len} samples {msg}");
@@ -360,7 +383,8 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
         SuiteData::prepare(&profile.data, &root.join("data"), &opts.code, &bar)?
     };
     bar.finish_and_clear();
-    run_prepared(profile, &data, opts, lock.is_some())
+    let res = run_prepared(profile, &data, opts, lock.is_some())?;
+    Ok((res, lock))
 }
 
 /// Runs the experiments on prepared data (tests use small synthetic sets). Like [`run`], a
@@ -419,7 +443,7 @@ fn run_prepared(
     let _lock = if locked || opts.report_only {
         None
     } else {
-        Some(store::DirLock::acquire(&root)?)
+        Some(store::DirLock::acquire_with_hint(&root, SUITE_HINT)?)
     };
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));

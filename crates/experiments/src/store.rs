@@ -122,6 +122,12 @@ impl DirLock {
     /// Takes the lock of `dir` (created if missing), or [`ExpError::Busy`] naming the holder
     /// when another process has it. Never waits.
     pub fn acquire(dir: &Path) -> Result<Self> {
+        Self::acquire_with_hint(dir, "")
+    }
+
+    /// [`DirLock::acquire`] whose [`ExpError::Busy`] carries `hint` (what the refused user can
+    /// do meanwhile; empty, or starting with `; `).
+    pub fn acquire_with_hint(dir: &Path, hint: &'static str) -> Result<Self> {
         use std::io::{Read, Seek, Write};
         std::fs::create_dir_all(dir).map_err(|e| ExpError::io("create directory", dir, e))?;
         let path = dir.join(LOCK_FILE);
@@ -139,6 +145,7 @@ impl DirLock {
                 let _ = file.read_to_string(&mut text);
                 let holder = text.trim();
                 return Err(ExpError::Busy {
+                    hint,
                     dir: dir.to_path_buf(),
                     lock: path,
                     holder: if holder.is_empty() {
@@ -206,7 +213,9 @@ mod tests {
         let held = DirLock::acquire(&run).unwrap();
         // a second open file description conflicts, within one process too
         match DirLock::acquire(&run) {
-            Err(ExpError::Busy { dir, lock, holder }) => {
+            Err(ExpError::Busy {
+                dir, lock, holder, ..
+            }) => {
                 assert_eq!(dir, run);
                 assert_eq!(lock, run.join(LOCK_FILE));
                 assert!(
@@ -217,9 +226,11 @@ mod tests {
             other => panic!("{other:?}"),
         }
         let msg = DirLock::acquire(&run).unwrap_err().to_string();
+        assert!(msg.contains("in use by another run"), "{msg}");
+        let hinted = DirLock::acquire_with_hint(&run, "; or read it").unwrap_err();
         assert!(
-            msg.contains("in use by another run") && msg.contains("--report-only"),
-            "{msg}"
+            hinted.to_string().ends_with("stop it; or read it"),
+            "{hinted}"
         );
         drop(held);
         let again = DirLock::acquire(&run).unwrap();

@@ -327,6 +327,41 @@ fn report_has_every_table_marks_missing_rows_and_draws_figures() {
     assert_eq!(cfg["revision"], "test");
     assert_eq!(cfg["profile"]["protocol"]["context"], 10);
 
+    // A full report writes every table and figure there is, and nothing else there.
+    let listing = |d: &str| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(out.join(d))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    let mut want: Vec<String> = report::TABLE_IDS
+        .iter()
+        .flat_map(|id| [format!("{id}.csv"), format!("{id}.json")])
+        .collect();
+    want.sort();
+    assert_eq!(listing("tables"), want);
+    let mut want: Vec<String> = report::FIGURE_IDS
+        .iter()
+        .map(|id| format!("{id}.svg"))
+        .collect();
+    want.sort();
+    assert_eq!(listing("figures"), want);
+    // A figure with no data this time goes (its table stays, with the rows marked not run).
+    let mut no_ps = res.clone();
+    for c in no_ps
+        .cells
+        .iter_mut()
+        .filter(|c| c.experiments.contains(&Experiment::PredictionStep))
+    {
+        c.evals.clear();
+    }
+    report::write(&no_ps, &out).unwrap();
+    assert!(!out.join("figures/fig6_6.svg").exists());
+    assert!(out.join("tables/fig6_6.csv").exists());
+    assert!(out.join("figures/fig6_3.svg").exists());
+
     // A later report of fewer experiments (--only) leaves no table or figure of the others
     // beside it; files that are not the report's own stay.
     std::fs::write(out.join("tables/notes.txt"), "mine").unwrap();
