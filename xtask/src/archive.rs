@@ -609,7 +609,10 @@ pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
     }
     // Restoring under a running run would replace checkpoints it is writing: refused while
     // a run holds the directory (and no run starts while this restores).
-    let _lock = smg_experiments::store::DirLock::acquire(run)?;
+    let lock = smg_experiments::store::DirLock::acquire(run)?;
+    if let Some(note) = lock.note() {
+        eprintln!("{note}");
+    }
     for slug in read_dirs(&cells_dir)? {
         for cell in read_dirs(&cells_dir.join(&slug))? {
             let rel = Path::new("cells").join(&slug).join(&cell);

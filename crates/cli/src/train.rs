@@ -513,7 +513,12 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     // One training at a time in --out: two would interleave their checkpoints and leave a
     // model directory of mixed files. Held until this function returns.
     let _lock = match smg_experiments::store::DirLock::acquire(&a.out) {
-        Ok(l) => l,
+        Ok(l) => {
+            if let Some(note) = l.note() {
+                eprintln!("{note}");
+            }
+            l
+        }
         Err(e) => {
             if !matches!(e, smg_experiments::ExpError::Busy { .. }) {
                 before.undo(&a.out);

@@ -332,6 +332,15 @@ impl Ui {
 const SUITE_HINT: &str =
     "; `--report-only` and `cargo xtask archive status` read a running run safely";
 
+/// Takes the run directory's lock, saying so on stderr when the file system cannot lock.
+fn lock_dir(root: &Path) -> Result<store::DirLock> {
+    let lock = store::DirLock::acquire_with_hint(root, SUITE_HINT)?;
+    if let Some(note) = lock.note() {
+        eprintln!("{note}");
+    }
+    Ok(lock)
+}
+
 /// Generates (or loads) the data and runs the experiments. A real run (not `--report-only`)
 /// holds `<out>/<profile>`'s [`store::DirLock`] while it works; another process holding it is
 /// [`ExpError::Busy`].
@@ -373,7 +382,7 @@ fn run_holding(
     let lock = if opts.report_only {
         None
     } else {
-        Some(store::DirLock::acquire_with_hint(&root, SUITE_HINT)?)
+        Some(lock_dir(&root)?)
     };
     let ui = Ui::new(opts.progress);
     let bar = ui.bar(0, "data  {bar:30.cyan} {pos}/{len} samples {msg}");
@@ -443,7 +452,7 @@ fn run_prepared(
     let _lock = if locked || opts.report_only {
         None
     } else {
-        Some(store::DirLock::acquire_with_hint(&root, SUITE_HINT)?)
+        Some(lock_dir(&root)?)
     };
     // The run's work counts and the number of finished cells, updated as cells finish.
     let progress = Mutex::new((Work::default(), 0usize));

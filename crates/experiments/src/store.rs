@@ -113,9 +113,13 @@ pub const LOCK_FILE: &str = ".run.lock";
 ///
 /// Two runs into one directory would train the same cells twice over and interleave their
 /// checkpoint files; readers (`--report-only`, `archive status`, `archive save`) do not lock.
+///
+/// On a file system that cannot lock (some network file systems), no lock is held and
+/// [`DirLock::note`] says so: the lock is a safety net, and its absence does not stop a run.
 #[derive(Debug)]
 pub struct DirLock {
     _file: std::fs::File,
+    note: Option<String>,
 }
 
 impl DirLock {
@@ -156,7 +160,15 @@ impl DirLock {
                 });
             }
             Err(std::fs::TryLockError::Error(e)) => {
-                return Err(ExpError::io("lock", &path, e));
+                return Ok(Self {
+                    _file: file,
+                    note: Some(format!(
+                        "note: {} could not be locked ({e}), so nothing keeps a second run out \
+                         of {}; make sure only one run uses it",
+                        path.display(),
+                        dir.display()
+                    )),
+                });
             }
         }
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
@@ -173,7 +185,16 @@ impl DirLock {
             .and_then(|()| file.rewind())
             .and_then(|()| file.write_all(holder.as_bytes()))
             .and_then(|()| file.flush());
-        Ok(Self { _file: file })
+        Ok(Self {
+            _file: file,
+            note: None,
+        })
+    }
+
+    /// Why no lock is held although this value exists (the file system cannot lock), as a
+    /// line for the user; `None` when the directory is locked.
+    pub fn note(&self) -> Option<&str> {
+        self.note.as_deref()
     }
 }
 
@@ -211,6 +232,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("paper");
         let held = DirLock::acquire(&run).unwrap();
+        assert_eq!(held.note(), None);
         // a second open file description conflicts, within one process too
         match DirLock::acquire(&run) {
             Err(ExpError::Busy {
