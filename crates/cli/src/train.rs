@@ -473,8 +473,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     )? && a.context < need
     {
         bail!(
-            "--context {}: {} reads the last {need} frames before each prediction; expected at \
-             least {need}",
+            "--context {}: {} reads the last {need} frames before each prediction (its input's \
+             state_frames and action_frames); expected --context {need} or more, or fewer \
+             input frames in --config's `input`",
             a.context,
             kind.name()
         );

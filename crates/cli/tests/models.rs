@@ -674,6 +674,35 @@ fn a_training_into_a_busy_out_is_refused() {
     assert!(out.join("model").is_dir());
 }
 
+/// A `--context` shorter than the flat input the model reads says what sets that input.
+#[test]
+fn a_context_shorter_than_the_flat_input_names_the_remedy() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 4, 2, 20);
+    let out = d.join("m");
+    let e = fails(&[
+        "train",
+        "--model",
+        "mlp",
+        "--train",
+        s(&train),
+        "--valid",
+        s(&valid),
+        "--context",
+        "5",
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        e.contains("--context 5: mlp reads the last 6 frames")
+            && e.contains("expected --context 6 or more")
+            && e.contains("`input`"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}
+
 /// The `&str`s of `v`.
 fn refs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
