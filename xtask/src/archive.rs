@@ -913,7 +913,10 @@ mod tests {
             tempfile::tempdir().unwrap(),
         );
         let cells = run_dir(run.path());
+        // saving reads a run while it trains: no lock needed, none refused
+        let running = smg_experiments::store::DirLock::acquire(run.path()).unwrap();
         save(&cells, run.path(), arch.path(), true, true).unwrap();
+        drop(running);
         let held = smg_experiments::store::DirLock::acquire(busy.path()).unwrap();
         let e = format!("{:#}", restore(arch.path(), busy.path()).unwrap_err());
         assert!(e.contains("in use by another run"), "{e}");

@@ -1,8 +1,9 @@
 //! `cargo xtask` — project automation for smg (thin: the work is in `smg-experiments`).
 //!
 //! * `cargo xtask experiments [--profile quick|paper|tiny|FILE] [--seeds N] [--only NAME…]
-//!   [--out results/]` — regenerate the data, train and evaluate every model, write the report
-//!   to `<out>/<profile>/report.md`. Resumable: rerunning skips finished cells.
+//!   [--out results/] [--jobs N] [--no-progress]` — regenerate the data, train and evaluate
+//!   every model (`--jobs` cells at once), write the report to `<out>/<profile>/report.md`.
+//!   Resumable: rerunning skips finished cells; one run at a time per directory.
 //!   `--report-only` writes the report from the finished cells alone.
 //! * `cargo xtask archive save|restore|status [--profile paper] [--out results/] [--archive runs/]`
 //!   — carry a run that outlives a machine (days for `paper`) in the repository: `save` copies
@@ -11,6 +12,8 @@
 //!   in the run and in the archive; see `archive.rs`.
 //! * `cargo xtask regress [--bless]` — run the `tiny` profile and compare its metrics with
 //!   `fixtures/regression/metrics.json`; check the thesis' qualitative claims.
+//! * `cargo xtask code-versions` — print the code versions that are part of every cell's key
+//!   (what a change must touch to make `experiments` retrain).
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 use std::collections::{BTreeMap, BTreeSet};

@@ -88,7 +88,10 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         "windows": m.windows,
         "horizon": m.horizon,
         "mse": mse,
-        "per_step": m.steps.mse_k_curve(),
+        // e_t of docs/metrics.md: the error of step t alone
+        "per_step": m.steps.per_step,
+        // MSE_k for k = 1 … horizon (the mean of the first k steps)
+        "mse_k": m.steps.mse_k_curve(),
         "cumulative": m.steps.cumulative(),
         "mse_dist": dist,
         "mse_original_units": original,

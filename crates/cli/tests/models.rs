@@ -86,7 +86,14 @@ fn train_evaluate_infer_predict_round_trip() {
     assert!(mse_10 > 0.0 && mse_10.is_finite(), "{json}");
     let curve = |name: &str, k: usize| json[name][k].as_f64().unwrap();
     assert!(
-        (curve("per_step", 9) - mse_10).abs() <= 1e-12 * mse_10,
+        (curve("mse_k", 9) - mse_10).abs() <= 1e-12 * mse_10,
+        "{json}"
+    );
+    // per_step is each step's own error e_t (it was the MSE_k curve under that name)
+    let first_10: f64 = (0..10).map(|k| curve("per_step", k)).sum::<f64>() / 10.0;
+    assert!((first_10 - mse_10).abs() <= 1e-12 * mse_10, "{json}");
+    assert!(
+        (curve("per_step", 9) - curve("mse_k", 9)).abs() > 1e-12 * mse_10,
         "{json}"
     );
     assert!(

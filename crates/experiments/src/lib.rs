@@ -13,8 +13,10 @@
 //! - [`report`] and [`figures`]: `report.md`, CSV/JSON tables, SVG figures;
 //! - [`regress`]: the CI regression check against a committed fixture.
 //!
-//! `cargo xtask experiments` and `cargo xtask regress` are thin wrappers around [`runner::run`],
-//! [`report::write`] and [`regress`]; `docs/experiments.md` explains the protocol and the report.
+//! `cargo xtask experiments` and `cargo xtask regress` are thin wrappers around
+//! [`runner::run_and_report`] (the run, then [`report::write`] under the run's directory lock,
+//! [`store::DirLock`]) and [`regress`]; `docs/experiments.md` explains the protocol and the
+//! report.
 //!
 //! ```
 //! use std::collections::BTreeMap;

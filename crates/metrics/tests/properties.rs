@@ -542,3 +542,37 @@ fn accumulating_batches_equals_one_view() {
         }
     }
 }
+
+/// The edge path of the same contract: concatenating the `EdgeView::confusions()` of batches
+/// of random sizes (with masked nodes) gives exactly the one-view `EdgeMetrics`, best
+/// permutation included.
+#[test]
+fn edge_confusions_of_batches_equal_one_view() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut split_cases = 0u64;
+    for _ in 0..CASES {
+        let c = random_edges(&mut rng);
+        let whole = EdgeMetrics::compute(&c.view()).unwrap();
+        let e = num_edges(c.n);
+        // cut the samples into 1..=b batches at random points
+        let mut cuts: Vec<usize> = (1..c.b).filter(|_| rng.random_range(0..2) == 0).collect();
+        cuts.insert(0, 0);
+        cuts.push(c.b);
+        split_cases += u64::from(cuts.len() > 2);
+        let mut parts = Vec::new();
+        for w in cuts.windows(2) {
+            let (lo, hi) = (w[0], w[1]);
+            let v = EdgeView::new(
+                &c.pred[lo * e..hi * e],
+                &c.truth[lo * e..hi * e],
+                hi - lo,
+                c.n,
+                c.k,
+            )
+            .with_mask(&c.mask[lo * c.n..hi * c.n]);
+            parts.extend(v.confusions().unwrap());
+        }
+        assert_eq!(EdgeMetrics::from_confusions(&parts, c.k).unwrap(), whole);
+    }
+    assert!(split_cases > CASES / 4, "{split_cases} cases were split");
+}
