@@ -492,11 +492,11 @@ fn mean_curve(
     )
 }
 
-/// How the note of a figure drawn with part of its data begins ([`figures`] returns it as the
+/// How the note of a figure drawn with part of its data begins ([`figures()`] returns it as the
 /// figure's `Err`, the SVG written all the same).
 pub const PARTLY_DRAWN: &str = "drawn with the ground truth only";
 
-/// Whether [`figures`] wrote the SVG of a figure with outcome `f` (drawn fully, or partly
+/// Whether [`figures()`] wrote the SVG of a figure with outcome `f` (drawn fully, or partly
 /// with a note).
 pub fn figure_written(f: &std::result::Result<PathBuf, String>) -> bool {
     match f {
