@@ -73,7 +73,9 @@ enum Cmd {
         /// figures/, all atomically) from the cells already finished under --out (unfinished
         /// ones appear as not run). It reads the cells and writes only the report files, so it
         /// is safe while another run of the same checkout trains into the same directory —
-        /// e.g. to look at a `paper` run that takes days.
+        /// e.g. to look at a `paper` run that takes days; while such a run holds the
+        /// directory, the report goes to `<out>/<profile>/partial-report/` (the run writes
+        /// `report.md` when it ends).
         #[arg(long)]
         report_only: bool,
     },
@@ -441,7 +443,9 @@ fn lock_closure(lock: &str, roots: &[String]) -> String {
 }
 
 /// Hash of the committed blobs under `paths` (minus `exclude`), with `+dirty-…` for
-/// uncommitted or untracked changes there; `untracked` outside a git checkout.
+/// uncommitted or untracked changes there. Outside a git checkout (a source archive, no `git`
+/// on `PATH`, no commit yet) it is [`files_version`], a hash of the files themselves, so that
+/// an edit there still changes the key (a constant had let edited code reuse finished cells).
 fn version_of(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
     let excluded: Vec<String> = exclude.iter().map(|e| format!(":(exclude){e}")).collect();
     let spec: Vec<&str> = paths
@@ -457,7 +461,7 @@ fn version_of(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
     }
     // `ls-tree` takes no exclude pathspecs: filter its lines (`mode type hash\tpath`).
     let Some(listing) = git(root, &with(&["ls-tree", "-r", "HEAD"], paths)) else {
-        return "untracked".into();
+        return files_version(root, paths, exclude);
     };
     let listing: String = listing
         .lines()
@@ -480,6 +484,51 @@ fn version_of(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
         v.push_str(&format!("+dirty-{:016x}", smg_data_fnv(&bytes)));
     }
     v
+}
+
+/// `files-<hash>` of every file under `paths` (files or directories, relative to `root`) minus
+/// `exclude`: their relative paths and contents in path order. A file that cannot be read
+/// counts by its path and the error, so it changes the key rather than dropping out of it.
+fn files_version(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
+    fn walk(root: &Path, rel: String, out: &mut Vec<String>) {
+        let full = root.join(&rel);
+        if full.is_dir() {
+            let mut names: Vec<String> = std::fs::read_dir(&full)
+                .map(|d| {
+                    d.filter_map(|e| e.ok())
+                        .map(|e| e.file_name().to_string_lossy().into_owned())
+                        .collect()
+                })
+                .unwrap_or_default();
+            names.sort();
+            for n in names {
+                walk(root, format!("{rel}/{n}"), out);
+            }
+        } else if full.exists() {
+            out.push(rel);
+        }
+    }
+    let mut files = Vec::new();
+    for p in paths {
+        walk(root, p.trim_end_matches('/').to_string(), &mut files);
+    }
+    files.retain(|f| !exclude.contains(&f.as_str()));
+    files.sort();
+    files.dedup();
+    let mut bytes = Vec::new();
+    for f in &files {
+        bytes.extend(f.as_bytes());
+        bytes.push(0);
+        match std::fs::read(root.join(f)) {
+            Ok(b) => {
+                bytes.extend((b.len() as u64).to_le_bytes());
+                bytes.extend(b);
+            }
+            Err(e) => bytes.extend(format!("unreadable: {e}").as_bytes()),
+        }
+        bytes.push(0);
+    }
+    format!("files-{:016x}", smg_data_fnv(&bytes))
 }
 
 fn smg_data_fnv(bytes: &[u8]) -> u64 {
@@ -510,6 +559,18 @@ fn run(profile: &Profile, path: &Path, opts: &RunOptions) -> anyhow::Result<(Run
         w.failed
     );
     println!("report: {}", report.display());
+    if report
+        .parent()
+        .and_then(Path::file_name)
+        .is_some_and(|d| d == runner::PARTIAL_REPORT_DIR)
+    {
+        println!(
+            "note: a run holds {} (it writes report.md there when it ends), so this partial \
+             report went to {}/",
+            opts.out.join(&profile.name).display(),
+            runner::PARTIAL_REPORT_DIR
+        );
+    }
     Ok((res, report))
 }
 
@@ -1129,6 +1190,43 @@ mod tests {
         std::fs::write(&path, text.replace("0.3", "-0.1")).unwrap();
         let e = format!("{:#}", read_fixture(&path, false).unwrap_err());
         assert!(e.contains("tolerances.trained_relative"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn outside_git_the_code_version_follows_the_files() {
+        let d = temp_dir("nogit");
+        let src = d.join("crates/x/src");
+        std::fs::create_dir_all(src.join("sub")).unwrap();
+        std::fs::write(src.join("lib.rs"), "pub fn a() {}\n").unwrap();
+        std::fs::write(src.join("sub/m.rs"), "pub fn b() {}\n").unwrap();
+        std::fs::write(src.join("report.rs"), "// presentation only\n").unwrap();
+        std::fs::write(d.join("crates/x/Cargo.toml"), "[package]\n").unwrap();
+        let paths = ["crates/x/src", "crates/x/Cargo.toml"];
+        let exclude = ["crates/x/src/report.rs"];
+        // A temp directory is no git checkout (the constant `untracked` was returned here).
+        let v = |d: &Path| version_of(d, &paths, &exclude);
+        let base = v(&d);
+        assert!(base.starts_with("files-"), "{base}");
+        assert_eq!(v(&d), base, "deterministic");
+        assert_eq!(files_version(&d, &paths, &exclude), base);
+        // An edit of a keyed file, a new file, a renamed one and the manifest change it ...
+        std::fs::write(src.join("sub/m.rs"), "pub fn b() { 1; }\n").unwrap();
+        let edited = v(&d);
+        assert_ne!(edited, base);
+        std::fs::write(src.join("new.rs"), "").unwrap();
+        let added = v(&d);
+        assert_ne!(added, edited);
+        std::fs::rename(src.join("new.rs"), src.join("renamed.rs")).unwrap();
+        assert_ne!(v(&d), added);
+        std::fs::remove_file(src.join("renamed.rs")).unwrap();
+        assert_eq!(v(&d), edited);
+        std::fs::write(d.join("crates/x/Cargo.toml"), "[package]\nname = \"x\"\n").unwrap();
+        let manifest = v(&d);
+        assert_ne!(manifest, edited);
+        // ... an excluded module does not.
+        std::fs::write(src.join("report.rs"), "// another table layout\n").unwrap();
+        assert_eq!(v(&d), manifest);
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -109,6 +109,14 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
             serde_json::json!(e.edge_accuracy_perm),
         );
         o.insert("edge_f1_perm".into(), serde_json::json!(e.edge_f1_perm));
+        o.insert(
+            "edge_accuracy_sample_mean".into(),
+            serde_json::json!(e.edge_accuracy_sample_mean),
+        );
+        o.insert(
+            "edge_f1_sample_mean".into(),
+            serde_json::json!(e.edge_f1_sample_mean),
+        );
         o.insert("edge_permutation".into(), serde_json::json!(e.permutation));
     }
     if a.json {
@@ -128,10 +136,12 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
     if let Some(e) = &m.edges {
         let f = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.4}"));
         println!(
-            "edges (K = {}): accuracy {}  F1 {}  | best permutation {:?}: accuracy {}  F1 {}",
+            "edges (K = {}): accuracy {}  F1 {} (per-sample mean {})  | best permutation {:?}: \
+             accuracy {}  F1 {}",
             e.num_types,
             f(e.edge_accuracy),
             f(e.edge_f1),
+            f(e.edge_f1_sample_mean),
             e.permutation,
             f(e.edge_accuracy_perm),
             f(e.edge_f1_perm)

@@ -130,8 +130,12 @@ fn train_evaluate_infer_predict_round_trip() {
         "edge_f1",
         "edge_accuracy_perm",
         "edge_f1_perm",
+        "edge_accuracy_sample_mean",
+        "edge_f1_sample_mean",
     ] {
         assert!(json[k].is_number(), "{k}: {json}");
+        let v = json[k].as_f64().unwrap_or(-1.0);
+        assert!((0.0..=1.0).contains(&v), "{k}: {json}");
     }
     let g: serde_json::Value = serde_json::from_str(&ok(&[
         "infer-graph",

@@ -318,8 +318,8 @@ impl Dataset {
 }
 
 /// Writes a file atomically: `write` fills a temporary file next to `path`, which is then
-/// flushed to disk and renamed onto `path`. On failure the temporary file is removed and `path`
-/// is untouched.
+/// flushed to disk and renamed onto `path`, and the directory is synced (best effort). On
+/// failure the temporary file is removed and `path` is untouched.
 pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut std::io::BufWriter<fs::File>) -> std::io::Result<()>,
@@ -353,7 +353,21 @@ pub fn write_atomic(
             .into_inner()
             .map_err(|e| io_err("writing", &tmp)(e.into_error()))?;
         file.sync_all().map_err(io_err("syncing", &tmp))?;
-        fs::rename(&tmp, path).map_err(io_err("renaming temporary file onto", path))
+        fs::rename(&tmp, path).map_err(io_err("renaming temporary file onto", path))?;
+        // The rename itself to disk, so that after a power loss the new file is there rather
+        // than the old one. Best effort: a file system that cannot sync a directory has still
+        // made the rename, which is what atomicity needs.
+        #[cfg(unix)]
+        if let Some(dir) = tmp.parent()
+            && let Ok(d) = fs::File::open(if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            })
+        {
+            let _ = d.sync_all();
+        }
+        Ok(())
     })();
     if result.is_err() {
         let _ = fs::remove_file(&tmp);

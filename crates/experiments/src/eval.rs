@@ -12,7 +12,9 @@ use smg_metrics::{
 use crate::error::{ExpError, Result};
 use crate::registry::TrainedModel;
 
-/// Connectivity scores of one evaluation (pooled over the samples of the test set).
+/// Connectivity scores of one evaluation: pooled over the samples of the test set (the scores
+/// of their summed confusion matrix), and for the fixed labels also as the mean of the
+/// samples' own scores, which is how the thesis' code averaged its F1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EdgeEval {
     /// Number of edge types K.
@@ -25,6 +27,15 @@ pub struct EdgeEval {
     pub edge_accuracy_perm: Option<f64>,
     /// F1 under the best permutation.
     pub edge_f1_perm: Option<f64>,
+    /// Mean over the scored samples of each sample's accuracy, labels as predicted (`None` in
+    /// records written before it was stored).
+    #[serde(default)]
+    pub edge_accuracy_sample_mean: Option<f64>,
+    /// Mean over the scored samples of each sample's F1, labels as predicted — the thesis'
+    /// aggregation (its test loop averages a per-sample F1); samples whose F1 is undefined
+    /// (no edge in the truth nor in the prediction) are left out. `None` in older records.
+    #[serde(default)]
+    pub edge_f1_sample_mean: Option<f64>,
     /// That permutation (predicted type `p` read as `permutation[p]`).
     pub permutation: Vec<usize>,
     /// Samples scored.
@@ -112,6 +123,8 @@ impl EvalMetrics {
                 ("edge_f1", e.edge_f1),
                 ("edge_accuracy_perm", e.edge_accuracy_perm),
                 ("edge_f1_perm", e.edge_f1_perm),
+                ("edge_accuracy_sample_mean", e.edge_accuracy_sample_mean),
+                ("edge_f1_sample_mean", e.edge_f1_sample_mean),
             ];
             for (field, v) in scores {
                 if let Some(v) = v
@@ -230,6 +243,8 @@ pub fn evaluate(
                 edge_f1: m.fixed.pooled.f1,
                 edge_accuracy_perm: m.best_permutation.pooled.accuracy,
                 edge_f1_perm: m.best_permutation.pooled.f1,
+                edge_accuracy_sample_mean: m.fixed.sample_mean.accuracy,
+                edge_f1_sample_mean: m.fixed.sample_mean.f1,
                 permutation: m.best_permutation.permutation,
                 samples: confusions.len(),
             })

@@ -215,9 +215,18 @@ impl Profile {
                 1,
             ));
         }
+        let all = smg_softhand::SetName::Trainset.samples();
+        if self.data.train_samples.is_none() && self.data.valid_every > all {
+            // every sample would be a training one: no validation split (the error named
+            // data.train_samples, which the profile does not set)
+            return Err(ExpError::config(
+                "data.valid_every",
+                format!("at most the Trainset's {all} samples"),
+                self.data.valid_every,
+            ));
+        }
         if let Some(n) = self.data.train_samples {
             pos("data.train_samples", n)?;
-            let all = smg_softhand::SetName::Trainset.samples();
             if n > all {
                 // more than the set has was silently all of it
                 return Err(ExpError::config(
@@ -476,6 +485,13 @@ lr = 1e-3
                 "train_samples = 20",
                 "train_samples = 1000",
                 "`data.train_samples`",
+            ),
+            // Without train_samples, a valid_every beyond the whole Trainset (no validation
+            // split) was reported later against data.train_samples, a field not set.
+            (
+                "train_samples = 20\ntest_samples = 6\nvalid_every = 5",
+                "test_samples = 6\nvalid_every = 400",
+                "`data.valid_every`",
             ),
         ] {
             let bad = tiny_toml().replace(from, to);

@@ -106,6 +106,7 @@ pub fn collect(res: &RunResults) -> BTreeMap<String, f64> {
                     ("edge_f1", e.edge_f1),
                     ("edge_accuracy_perm", e.edge_accuracy_perm),
                     ("edge_f1_perm", e.edge_f1_perm),
+                    ("edge_f1_sample_mean", e.edge_f1_sample_mean),
                 ] {
                     if let Some(v) = v {
                         out.insert(format!("{base}/{name}"), v);
@@ -200,15 +201,18 @@ fn mean_of(res: &RunResults, spec: &ModelSpec, set: &str, k: usize, f: Metric) -
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
+/// `MSE_k`; `None` (the claim is skipped) when the evaluation rolled out fewer than `k` steps,
+/// rather than a shorter horizon's value compared under this name.
 fn mse(m: &crate::eval::EvalMetrics, k: usize) -> Option<f64> {
-    m.mse_k(k.min(m.horizon)).ok()
+    (k <= m.horizon).then(|| m.mse_k(k).ok()).flatten()
 }
 
+/// `C_k`, `None` beyond the evaluated horizon (as [`mse`]).
 fn cumulative(m: &crate::eval::EvalMetrics, k: usize) -> Option<f64> {
-    m.steps
-        .cumulative()
-        .get(k.min(m.horizon).checked_sub(1)?)
-        .copied()
+    if k > m.horizon {
+        return None;
+    }
+    m.steps.cumulative().get(k.checked_sub(1)?).copied()
 }
 
 fn sup_f1(m: &crate::eval::EvalMetrics, _k: usize) -> Option<f64> {

@@ -253,8 +253,10 @@ fn params(res: &RunResults, spec: &ModelSpec) -> Entry {
     )
 }
 
+/// `MSE_k`, undefined (not a shorter horizon's value under this label) when the evaluation
+/// rolled out fewer than `k` steps.
 fn mse(k: usize) -> impl Fn(&EvalMetrics) -> Option<f64> {
-    move |m| m.mse_k(k.min(m.horizon)).ok()
+    move |m| (k <= m.horizon).then(|| m.mse_k(k).ok()).flatten()
 }
 
 fn thesis_entry(v: Option<f64>) -> Entry {
@@ -389,6 +391,7 @@ pub fn tables(res: &RunResults) -> Vec<Table> {
                 metric(res, s, t0, mse(ps)),
                 metric(res, s, t0, edge(|e| e.edge_accuracy)),
                 metric(res, s, t0, edge(|e| e.edge_f1)),
+                metric(res, s, t0, edge(|e| e.edge_f1_sample_mean)),
                 metric(res, s, t0, edge(|e| e.edge_accuracy_perm)),
                 metric(res, s, t0, edge(|e| e.edge_f1_perm)),
                 thesis_entry(th.map(|t| t.1)),
@@ -400,13 +403,16 @@ pub fn tables(res: &RunResults) -> Vec<Table> {
             id: "table6_2".into(),
             title: "Table 6.2 — Connectivity inference performance of NRI-rnn on Testset 0".into(),
             columns: [
-                "training", &format!("MSE_{ps}"), "accuracy", "F1", "accuracy (best permutation)",
+                "training", &format!("MSE_{ps}"), "accuracy", "F1", "F1 (per-sample mean)", "accuracy (best permutation)",
                 "F1 (best permutation)", "thesis MSE_10", "thesis accuracy", "thesis F1",
             ]
             .map(String::from)
             .to_vec(),
             rows,
-            notes: vec!["Accuracy and F1 over directed edges between present nodes, pooled over the test samples; 'best permutation' relabels the unsupervised model's edge types by the permutation that maximises accuracy on the whole test set (the thesis scored fixed labels only).".into()],
+            notes: vec![
+                "Accuracy and F1 over directed edges between present nodes, pooled over the test samples (the scores of their summed confusion matrix); 'best permutation' relabels the unsupervised model's edge types by the permutation that maximises accuracy on the whole test set (the thesis scored fixed labels only).".into(),
+                "'F1 (per-sample mean)' averages each test sample's own F1 (labels as predicted), as the thesis' code does; it is the column to compare with the thesis' F1. (Pooled and per-sample accuracy coincide here: every sample of Testset 0 scores all its edges.)".into(),
+            ],
         });
     }
     if has(Experiment::PredictionStep) {

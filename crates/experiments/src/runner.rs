@@ -59,8 +59,9 @@ pub struct RunOptions {
     /// order of the summary lines.
     pub jobs: Option<NonZeroUsize>,
     /// Train and evaluate nothing: collect the cells already finished under `out` (trained
-    /// and evaluated on every test set they need) and report the rest as not run. Reads only;
-    /// safe while another process is training into the same directory.
+    /// and evaluated on every test set they need) and report the rest as not run. Reads the
+    /// cells only; safe while another process is training into the same directory
+    /// ([`run_and_report`] then writes the report into [`PARTIAL_REPORT_DIR`]).
     pub report_only: bool,
 }
 
@@ -199,19 +200,30 @@ fn read_eval(path: &Path, key: &str, horizon: usize) -> Result<Option<EvalMetric
     Ok(m)
 }
 
-/// The record of a trained cell, with a finite non-negative training time.
+/// The record of a trained cell, with a finite non-negative training time and a kept epoch
+/// among those trained.
 fn read_trained(path: &Path, key: &str) -> Result<Option<Trained>> {
     let t = store::read_record::<Trained>(path, key)?;
-    if let Some(t) = &t
-        && !(t.fit.seconds.is_finite() && t.fit.seconds >= 0.0)
-    {
-        return Err(ExpError::Corrupt {
-            path: path.to_path_buf(),
-            message: format!(
+    let corrupt = |message: String| ExpError::Corrupt {
+        path: path.to_path_buf(),
+        message,
+    };
+    if let Some(t) = &t {
+        if !(t.fit.seconds.is_finite() && t.fit.seconds >= 0.0) {
+            return Err(corrupt(format!(
                 "`fit.seconds` is {}: expected a finite time >= 0",
                 t.fit.seconds
-            ),
-        });
+            )));
+        }
+        if let Some(b) = t.fit.best_epoch
+            && b >= t.fit.epochs_done
+        {
+            // (an epoch of u64::MAX overflowed when the report numbered it from 1)
+            return Err(corrupt(format!(
+                "`fit.best_epoch` is {b}: expected an epoch (from 0) below `fit.epochs_done` = {}",
+                t.fit.epochs_done
+            )));
+        }
     }
     Ok(t)
 }
@@ -348,12 +360,85 @@ pub fn run(profile: &Profile, opts: &RunOptions) -> Result<RunResults> {
     run_holding(profile, opts).map(|(res, _lock)| res)
 }
 
+/// The directory under `<out>/<profile>/` that receives the report of a `--report-only` pass
+/// made while a run holds the results directory ([`run_and_report`]).
+pub const PARTIAL_REPORT_DIR: &str = "partial-report";
+
 /// [`run`], then [`crate::report::write`] into `<out>/<profile>` while still holding the
 /// directory's lock (so that no other run's report is written between). Returns the results
 /// and the report's path.
+///
+/// A `--report-only` pass takes the lock too when no run holds it (for the few seconds of
+/// reading and writing, so the report is of one state). When a run holds it, the pass writes
+/// into [`PARTIAL_REPORT_DIR`] instead: the run writes `report.md` itself when it ends, and a
+/// pass that read the cells just before must not replace that report with a partial one. A
+/// report written under the lock removes a partial report left from the run's time.
 pub fn run_and_report(profile: &Profile, opts: &RunOptions) -> Result<(RunResults, PathBuf)> {
+    let root = opts.out.join(&profile.name);
+    if opts.report_only {
+        return report_only_pass(&root, || run(profile, opts));
+    }
     let (res, _lock) = run_holding(profile, opts)?;
-    let report = crate::report::write(&res, &opts.out.join(&res.profile.name))?;
+    let report = write_locked_report(&res, &root)?;
+    Ok((res, report))
+}
+
+/// [`run_and_report`] on prepared data, as [`run_with_data`] is to [`run`] (tests use small
+/// synthetic sets).
+pub fn run_with_data_and_report(
+    profile: &Profile,
+    data: &SuiteData,
+    opts: &RunOptions,
+) -> Result<(RunResults, PathBuf)> {
+    let root = opts.out.join(&profile.name);
+    if opts.report_only {
+        return report_only_pass(&root, || run_with_data(profile, data, opts));
+    }
+    let _lock = lock_dir(&root)?;
+    let res = run_prepared(profile, data, opts, true)?;
+    let report = write_locked_report(&res, &root)?;
+    Ok((res, report))
+}
+
+/// The report into `root` (whose lock the caller holds), and no stale partial report beside it.
+fn write_locked_report(res: &RunResults, root: &Path) -> Result<PathBuf> {
+    let report = crate::report::write(res, root)?;
+    let partial = root.join(PARTIAL_REPORT_DIR);
+    if partial.is_dir() {
+        std::fs::remove_dir_all(&partial)
+            .map_err(|e| ExpError::io("remove the stale partial report", &partial, e))?;
+    }
+    Ok(report)
+}
+
+/// A `--report-only` pass: `collect` the finished cells and write their report, into `root`
+/// under its lock when no run holds it, else into `root`/[`PARTIAL_REPORT_DIR`].
+fn report_only_pass(
+    root: &Path,
+    collect: impl FnOnce() -> Result<RunResults>,
+) -> Result<(RunResults, PathBuf)> {
+    // (A directory that does not exist yet holds no data either: `collect` says so.)
+    let lock = if root.is_dir() {
+        match store::DirLock::acquire_with_hint(root, SUITE_HINT) {
+            Ok(lock) => {
+                if let Some(note) = lock.note() {
+                    eprintln!("{note}");
+                }
+                Some(lock)
+            }
+            Err(ExpError::Busy { .. }) => None,
+            Err(e) => return Err(e),
+        }
+    } else {
+        None
+    };
+    let busy = root.is_dir() && lock.is_none();
+    let res = collect()?;
+    let report = if busy {
+        crate::report::write(&res, &root.join(PARTIAL_REPORT_DIR))?
+    } else {
+        write_locked_report(&res, root)?
+    };
     Ok((res, report))
 }
 

@@ -382,6 +382,103 @@ fn report_has_every_table_marks_missing_rows_and_draws_figures() {
     assert!(out.join("figures/fig6_5.svg").exists() && out.join("tables/table6_1.csv").exists());
 }
 
+/// Table 6.2 carries the per-sample mean F1 (the thesis' aggregation) beside the pooled one,
+/// older records without it still load, and an `MSE_k` past the evaluated horizon is undefined
+/// rather than a shorter horizon's value under that label.
+#[test]
+fn table_6_2_has_the_per_sample_f1_and_mse_k_is_not_clamped() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let res = runner::run_with_data(&p, &data(&p), &opts(dir.path())).unwrap();
+    let table = |res: &runner::RunResults, id: &str| {
+        report::tables(res)
+            .into_iter()
+            .find(|t| t.id == id)
+            .unwrap()
+    };
+    let t = table(&res, "table6_2");
+    let col = |t: &report::Table, name: &str| t.columns.iter().position(|c| c == name).unwrap();
+    let (pooled, per_sample) = (col(&t, "F1"), col(&t, "F1 (per-sample mean)"));
+    for row in &t.rows {
+        for c in [pooled, per_sample] {
+            match &row[c] {
+                report::Entry::Stat { mean, .. } => assert!((0.0..=1.0).contains(mean), "{row:?}"),
+                other => panic!("{}: {other:?}", t.columns[c]),
+            }
+        }
+    }
+    // The evaluation stores what smg-metrics computes per sample and pooled.
+    let nri = res
+        .cells
+        .iter()
+        .find_map(|c| c.evals.get("testset0").and_then(|m| m.edges.clone()))
+        .expect("an NRI evaluation with edge scores");
+    assert!(nri.edge_f1_sample_mean.is_some() && nri.edge_accuracy_sample_mean.is_some());
+    // A record written before the field existed loads, and its column says so.
+    let mut v = serde_json::to_value(&nri).unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("edge_f1_sample_mean");
+    o.remove("edge_accuracy_sample_mean");
+    let old: smg_experiments::eval::EdgeEval = serde_json::from_value(v).unwrap();
+    assert_eq!(old.edge_f1_sample_mean, None);
+    assert_eq!(old.edge_f1, nri.edge_f1);
+    let mut older = res.clone();
+    for c in &mut older.cells {
+        for m in c.evals.values_mut() {
+            if let Some(e) = &mut m.edges {
+                e.edge_f1_sample_mean = None;
+            }
+        }
+    }
+    let t = table(&older, "table6_2");
+    assert!(
+        t.rows
+            .iter()
+            .all(|r| matches!(r[per_sample], report::Entry::Missing { .. }))
+    );
+    assert!(
+        t.rows
+            .iter()
+            .all(|r| matches!(r[pooled], report::Entry::Stat { .. }))
+    );
+
+    // Evaluations of 4 steps: no MSE_5 (it showed MSE_4 under that name).
+    let mut short = res.clone();
+    for c in &mut short.cells {
+        for m in c.evals.values_mut() {
+            m.horizon = 4;
+            m.steps.per_step.truncate(4);
+        }
+    }
+    let full = table(&res, "table6_1");
+    let cut = table(&short, "table6_1");
+    let k5 = col(&full, "MSE_5");
+    assert!(
+        full.rows
+            .iter()
+            .any(|r| matches!(r[k5], report::Entry::Stat { .. }))
+    );
+    assert!(
+        cut.rows
+            .iter()
+            .all(|r| matches!(r[k5], report::Entry::Missing { .. })),
+        "{:?}",
+        cut.rows
+    );
+    // The claims on MSE_10 cannot be checked on them (they compared MSE_4 with itself).
+    let (before, after) = (regress::claims(&res), regress::claims(&short));
+    assert!(
+        after.iter().any(|c| c.status == ClaimStatus::Skipped),
+        "{after:?}"
+    );
+    for (b, a) in before.iter().zip(&after) {
+        assert!(
+            a.status == b.status || a.status == ClaimStatus::Skipped,
+            "{b:?} -> {a:?}"
+        );
+    }
+}
+
 #[test]
 fn regression_names_the_metric_that_moved() {
     let dir = tempfile::tempdir().unwrap();
@@ -608,10 +705,40 @@ fn a_second_run_into_a_busy_directory_is_refused_and_readers_go_on() {
     };
     let partial = runner::run_with_data(&p, &d, &ro).unwrap();
     assert_eq!(partial.work.trained, 0);
+    // Its report goes beside the run's, never over the report the run writes when it ends
+    // (a pass that read the cells just before the end had replaced it with a partial one).
+    std::fs::write(root.join("report.md"), "the run's own report").unwrap();
+    let (_, at) = runner::run_with_data_and_report(&p, &d, &ro).unwrap();
+    assert_eq!(at, root.join(runner::PARTIAL_REPORT_DIR).join("report.md"));
+    assert!(
+        std::fs::read_to_string(&at)
+            .unwrap()
+            .contains("Partial report")
+    );
+    assert_eq!(
+        std::fs::read_to_string(root.join("report.md")).unwrap(),
+        "the run's own report"
+    );
     drop(held);
-    let res = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    let (res, at) = runner::run_with_data_and_report(&p, &d, &opts(dir.path())).unwrap();
     assert_eq!(res.work.failed, 0);
     assert!(res.work.trained > 0);
+    // The run's report, under its lock, replaces the partial one and removes partial-report/.
+    assert_eq!(at, root.join("report.md"));
+    assert!(
+        !std::fs::read_to_string(&at)
+            .unwrap()
+            .contains("Partial report")
+    );
+    assert!(!root.join(runner::PARTIAL_REPORT_DIR).exists());
+    // With no run there, a pass writes report.md itself (holding the lock while it does)...
+    std::fs::write(root.join("report.md"), "stale").unwrap();
+    let (_, at) = runner::run_with_data_and_report(&p, &d, &ro).unwrap();
+    assert_eq!(at, root.join("report.md"));
+    assert_ne!(std::fs::read_to_string(&at).unwrap(), "stale");
+    // ... and releases it: a run can start afterwards.
+    let again = smg_experiments::store::DirLock::acquire(&root).unwrap();
+    drop(again);
 }
 
 /// `--seeds` out of range is named as the flag (1001 was reported as the profile's `seeds`).
@@ -726,8 +853,26 @@ fn implausible_records_are_named_not_reported() {
     };
     let res = runner::run_with_data(&p, &d, &ro).unwrap();
     assert!(res.cells.iter().all(|c| c.status == CellStatus::Done));
-    // another cell's training record copied over this one's: said so, not "training started"
+    // a kept epoch beyond those trained (u64::MAX overflowed in the report): named
     let trained = record.with_file_name("trained.json");
+    let kept = std::fs::read_to_string(&trained).unwrap();
+    let mut bad: serde_json::Value = serde_json::from_str(&kept).unwrap();
+    *bad.pointer_mut("/body/fit/best_epoch").unwrap() = serde_json::json!(u64::MAX);
+    std::fs::write(&trained, bad.to_string()).unwrap();
+    let res = runner::run_with_data(&p, &d, &ro).unwrap();
+    let lstm = res
+        .cells
+        .iter()
+        .find(|c| c.spec.kind == smg_experiments::registry::ModelKind::Lstm)
+        .unwrap();
+    assert!(
+        matches!(&lstm.status, CellStatus::Failed { message }
+            if message.contains("trained.json") && message.contains("`fit.best_epoch`")),
+        "{:?}",
+        lstm.status
+    );
+    std::fs::write(&trained, kept).unwrap();
+    // another cell's training record copied over this one's: said so, not "training started"
     let other = walk(dir.path())
         .into_iter()
         .find(|f| f.to_string_lossy().contains("/mlp") && f.ends_with("trained.json"))

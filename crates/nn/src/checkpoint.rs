@@ -319,7 +319,8 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> NnError + '_ {
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed to
-/// disk, then renamed over the target. A crash leaves either the old file or the new one.
+/// disk, then renamed over the target, and the directory synced (best effort). A crash leaves
+/// either the old file or the new one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -335,12 +336,26 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
         f.write_all(bytes).map_err(io(&tmp))?;
         f.sync_all().map_err(io(&tmp))?;
         drop(f);
-        fs::rename(&tmp, path).map_err(io(path))
+        fs::rename(&tmp, path).map_err(io(path))?;
+        sync_dir(&dir);
+        Ok(())
     })();
     if result.is_err() {
         let _ = fs::remove_file(&tmp);
     }
     result
+}
+
+/// Flushes `dir`'s entries (the rename just made) to disk, so that after a power loss the
+/// new file is there rather than the old one. Best effort: a file system that cannot sync a
+/// directory has still made the rename, which is what atomicity needs.
+fn sync_dir(dir: &Path) {
+    #[cfg(unix)]
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
 }
 
 /// Decodes a bincode payload (standard configuration, serde) with a bound on the memory the
