@@ -45,7 +45,11 @@ pub enum Supervision {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct NriConfig {
-    /// Edge types K (≥ 2).
+    /// Edge types K, 2 to [`MAX_EDGE_TYPES`]. Ground-truth labels (supervised variants, and
+    /// the scores of any model) are read as: for K = 2, any non-zero label is type 1 (an
+    /// edge); for K ≥ 3, labels are taken as they are (at most K − 1), so undirected 0/1 labels
+    /// must first become the thesis' directed types with [`crate::directed_edge_types`] —
+    /// otherwise type 2 never occurs in training.
     pub edge_types: usize,
     /// Encoder hidden size.
     pub encoder_hidden: usize,
@@ -55,7 +59,10 @@ pub struct NriConfig {
     pub decoder: DecoderKind,
     /// Use the encoder's factor-graph path (edge → node → edge).
     pub factor: bool,
-    /// Edge type 0 sends no messages ("no edge").
+    /// Edge type 0 sends no messages ("no edge"). Off by default, as in the thesis' SMG
+    /// models; unsupervised NRI on the springs benchmark needs it on (without it the encoder
+    /// has no reason to tell edges from non-edges: chance-level accuracy in the reference
+    /// notes), as `smg check springs` sets.
     pub skip_first: bool,
     /// Gumbel-softmax temperature τ.
     pub tau: f64,
@@ -119,6 +126,9 @@ impl Default for NriConfig {
 
 impl NriConfig {
     /// Checks every field, naming the first invalid one.
+    ///
+    /// # Errors
+    /// [`GnnError::Config`] with the field, its value and what is expected.
     pub fn validate(&self) -> Result<(), GnnError> {
         let bad = |field: &'static str, value: String, expected: &'static str| {
             Err(GnnError::Config {
@@ -201,11 +211,13 @@ impl NriConfig {
         self.encoder_dropout.unwrap_or(self.dropout)
     }
 
-    /// The model's report name: `nri-mlp` or `nri-rnn`.
+    /// The model's report name: `nri-mlp` or `nri-rnn` after its decoder, `nri-encoder` for
+    /// [`Supervision::EncoderOnly`] (which has none).
     pub fn name(&self) -> &'static str {
-        match self.decoder {
-            DecoderKind::Mlp => "nri-mlp",
-            DecoderKind::Rnn => "nri-rnn",
+        match (self.supervision, self.decoder) {
+            (Supervision::EncoderOnly, _) => "nri-encoder",
+            (_, DecoderKind::Mlp) => "nri-mlp",
+            (_, DecoderKind::Rnn) => "nri-rnn",
         }
     }
 

@@ -1,7 +1,9 @@
 //! Errors of smg-gnn.
 
 /// Everything that can go wrong in smg-gnn with input a user controls.
+/// (Non-exhaustive: later versions may add variants.)
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum GnnError {
     /// A configuration value is invalid.
     #[error("invalid NRI configuration: {field} = {value} ({expected})")]

@@ -130,6 +130,10 @@ impl MlpEncoder {
     }
 
     /// Edge-type logits `K × (B·E)` from node trajectories `x` (`T·D × B·N`).
+    ///
+    /// # Panics
+    /// If `x`'s shape does not fit the layer or `graph` (a building block: [`crate::Nri`]
+    /// checks its inputs and returns errors instead).
     pub fn forward<T: Scalar>(
         &self,
         s: &mut Session<T>,
@@ -376,6 +380,11 @@ impl MlpDecoder {
     /// One step: `x` (`D × B·N`, state then actions), `state` (`Ds × B·N`, the state part of
     /// `x`), `z[k]` (`1 × B·E` edge weights of type k, zero on absent edges). Returns the next
     /// state.
+    ///
+    /// # Panics
+    /// If the shapes of `x`, `state` or `z` do not fit the layer or `graph`, or `types` names
+    /// an edge type the layer does not have (a building block: [`crate::Nri`] checks its
+    /// inputs and returns errors instead).
     pub fn step<T: Scalar>(
         &self,
         s: &mut Session<T>,
@@ -515,6 +524,9 @@ impl RnnDecoder {
     /// One step: node inputs `x` (`D × B·N`), their state part `state`, the hidden state
     /// `hid` (`H × B·N`; `None` for the all-zero initial state, whose messages are computed
     /// once instead of per edge), edge weights `z`. Returns `(next state, next hidden)`.
+    ///
+    /// # Panics
+    /// As [`MlpDecoder::step`], for these inputs and `hid`.
     pub fn step<T: Scalar>(
         &self,
         s: &mut Session<T>,

@@ -12,8 +12,8 @@
 //! * Node inputs are the state plus the `F` actions of the frame (`D = Ds + F`); decoders
 //!   predict the state only and re-attach the known action of the frame they step from.
 //! * Variants: unsupervised (NLL + KL), supervised (decoder on the ground-truth graph, encoder
-//!   trained with cross-entropy), encoder-only; `K ≥ 2` edge types; `skip_first`; factor graph
-//!   or not; reference or dNRI message normalisation.
+//!   trained with cross-entropy), encoder-only; `2 ≤ K ≤ 8` edge types ([`MAX_EDGE_TYPES`]);
+//!   `skip_first`; factor graph or not; reference or dNRI message normalisation.
 //! * [`Nri`] implements [`smg_data::ForwardModel`]; [`Nri::infer_graph`] returns edge-type
 //!   probabilities; [`fit`] trains on data sets through smg-nn's resumable training loop.
 //!
@@ -22,12 +22,56 @@
 //! ```
 //! use smg_gnn::{DecoderKind, Nri, NriConfig, NriDims};
 //!
-//! // The springs configuration of the NRI paper: 49 frames × 4 dims, hidden 256, K = 2.
+//! // The encoder of the NRI paper's springs model: 49 frames × 4 dims, hidden 256, K = 2.
+//! // (Trained unsupervised on springs, NRI needs `skip_first: true` — type 0 as "no edge" —
+//! // as `smg check springs` sets; the parameter count is the same either way.)
 //! let cfg = NriConfig { decoder: DecoderKind::Mlp, ..NriConfig::default() };
 //! let dims = NriDims { state_dims: 4, action_dims: 0, encoder_frames: 49 };
 //! let model = Nri::new(cfg, dims)?;
 //! assert_eq!(model.encoder_params(), 710_146);
 //! # Ok::<(), smg_gnn::GnnError>(())
+//! ```
+//!
+//! Inferring a graph and predicting with a (here untrained) action-conditioned model: one
+//! sample of 3 nodes with 3 state dims and 1 action, a 4-frame encoder window, a 2-frame
+//! context and 3 steps ahead. [`fit`] trains one on data sets; `examples/infer_graph.rs`
+//! does so on simulated soft-hand data.
+//!
+//! ```
+//! use smg_data::{
+//!     ActionShape, ActionTensor, ForecastInput, ForwardModel, FrameBlock, StateShape,
+//!     StateTensor, Units,
+//! };
+//! use smg_gnn::{Nri, NriConfig, NriDims};
+//!
+//! let (n, ds, f) = (3, 3, 1);
+//! let dims = NriDims { state_dims: ds, action_dims: f, encoder_frames: 4 };
+//! let cfg = NriConfig { encoder_hidden: 16, decoder_hidden: 16, ..NriConfig::default() };
+//! let model = Nri::new(cfg, dims)?;
+//! let block = |frames: usize| -> Result<FrameBlock, Box<dyn std::error::Error>> {
+//!     let shape = StateShape { batch: 1, frames, nodes: n, dims: ds };
+//!     let state = (0..shape.len()).map(|i| (i as f32 * 0.1).sin()).collect();
+//!     let actions = ActionShape { batch: 1, frames, dims: f };
+//!     Ok(FrameBlock {
+//!         state: StateTensor::new(shape, state)?,
+//!         actions: ActionTensor::new(actions, vec![0.5; frames * f])?,
+//!     })
+//! };
+//! let input = ForecastInput {
+//!     context: block(2)?,
+//!     // the actions of the frames each step starts from: the last context frame's first
+//!     step_actions: ActionTensor::new(ActionShape { batch: 1, frames: 3, dims: f }, vec![0.5; 3])?,
+//!     mask: vec![true; n],
+//!     encoder: Some(block(4)?),
+//!     edges: None,
+//!     units: Units::Normalised,
+//! };
+//! let graph = model.infer_graph(&input)?; // [B, E, K] edge-type probabilities
+//! assert_eq!((graph.batch, graph.nodes, graph.types), (1, 3, 2));
+//! assert_eq!(graph.argmax().len(), n * (n - 1));
+//! let states = model.predict(&input)?; // [B, H, N, Ds]
+//! assert_eq!(states.shape.frames, 3);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use smg_autodiff::{Scalar, Var};
 use smg_data::{ForecastInput, ForwardModel, ModelError, StateShape, StateTensor, Units};
-use smg_nn::{Checkpoint, Mode, ParamStore, Session, architecture_hash, checkpoint};
+use smg_nn::{Checkpoint, Linear, Mode, ParamStore, Session, architecture_hash, checkpoint};
 
 use crate::config::{AggNorm, DecoderKind, NriConfig, Supervision};
 use crate::error::GnnError;
@@ -44,6 +44,15 @@ pub enum Decoder {
 }
 
 /// An NRI model (the Sensorimotor Graph): its configuration, parameters and layers.
+///
+/// The fields are public to be read. Changing `config` or `dims` of a built model does not
+/// rebuild its layers: [`ForwardModel::predict`] and [`Nri::infer_graph`] then refuse it
+/// ([`ModelError::Unsupported`], "changed after it was built") — build a new model with
+/// [`Nri::new`] instead.
+///
+/// A supervised model ([`Supervision::Supervised`]) decodes on the ground-truth graph
+/// whenever the input carries one (`ForecastInput::edges`, set from data sets with edges),
+/// as it was trained; [`Nri::infer_graph`] always returns the encoder's graph.
 #[derive(Clone, Debug)]
 pub struct Nri {
     /// Configuration.
@@ -71,7 +80,9 @@ pub struct EdgeProbs {
     pub nodes: usize,
     /// Edge types K.
     pub types: usize,
-    /// `[B, E, K]` row-major, edges in NRI order (edge `(i, j)`: receiver i, sender j).
+    /// `[B, E, K]` row-major, edges in NRI order (edge `(i, j)`: receiver i, sender j);
+    /// all zeros for an edge from or to an absent node. (Data sets hold ground-truth edges as
+    /// `[B, N, N]` matrices: `smg_metrics::matrix_to_edges` converts them to this order.)
     pub probs: Vec<f32>,
 }
 
@@ -207,6 +218,77 @@ fn encoder_groups<T: Scalar>(
     })
 }
 
+impl Nri {
+    /// The layers agree with `config` and `dims`. The fields are public (to be read); a
+    /// `config` or `dims` changed after [`Nri::new`] describes another model than the layers
+    /// built, and used to end in an index or shape panic inside a forward pass instead of
+    /// this error. Cheap: sizes only, no parameter values.
+    fn check_layers(&self) -> Result<(), ModelError> {
+        let name = self.config.name();
+        let mismatch = |what: String| {
+            unsupported(
+                name,
+                format!(
+                    "{what}: the model's config or dims were changed after it was built; \
+                     build it again with Nri::new (or load it)"
+                ),
+            )
+        };
+        self.config
+            .validate()
+            .map_err(|e| mismatch(format!("invalid configuration ({e})")))?;
+        let (d, k) = (self.dims.node_input(), self.config.edge_types);
+        let enc_in = self.dims.encoder_frames.checked_mul(d);
+        let e = &self.encoder;
+        if Some(e.mlp1.fc1.in_features) != enc_in {
+            return Err(mismatch(format!(
+                "the encoder takes {} inputs per node, dims give encoder_frames {} x {d}",
+                e.mlp1.fc1.in_features, self.dims.encoder_frames
+            )));
+        }
+        if e.fc_out.out_features != k
+            || e.factor != self.config.factor
+            || e.mlp1.fc1.out_features != self.config.encoder_hidden
+        {
+            return Err(mismatch(format!(
+                "the encoder has {} edge types (factor graph: {}, width {}), config {k} ({}, {})",
+                e.fc_out.out_features,
+                e.factor,
+                e.mlp1.fc1.out_features,
+                self.config.factor,
+                self.config.encoder_hidden
+            )));
+        }
+        let ds = self.dims.state_dims;
+        let h = self.config.decoder_hidden;
+        let fits = |msg: &[Linear], msg_in: usize, out: &Linear| {
+            msg.len() == k
+                && msg
+                    .iter()
+                    .all(|l| l.in_features == msg_in && l.out_features == h)
+                && out.out_features == ds
+        };
+        let ok = match (&self.decoder, self.config.supervision, self.config.decoder) {
+            (None, Supervision::EncoderOnly, _) => true,
+            (Some(Decoder::Mlp(m)), s, DecoderKind::Mlp) if s != Supervision::EncoderOnly => {
+                fits(&m.msg_fc1, 2 * d, &m.out_fc3)
+            }
+            (Some(Decoder::Rnn(r)), s, DecoderKind::Rnn) if s != Supervision::EncoderOnly => {
+                fits(&r.msg_fc1, 2 * h, &r.out_fc3) && r.input_r.in_features == d
+            }
+            _ => false,
+        };
+        if !ok {
+            return Err(mismatch(format!(
+                "the decoder does not fit config.decoder {:?}, config.supervision {:?}, \
+                 {k} edge types and dims {:?}",
+                self.config.decoder, self.config.supervision, self.dims
+            )));
+        }
+        Ok(())
+    }
+}
+
 fn unsupported(model: &str, reason: String) -> ModelError {
     ModelError::Unsupported {
         model: model.to_string(),
@@ -216,6 +298,11 @@ fn unsupported(model: &str, reason: String) -> ModelError {
 
 impl Nri {
     /// Builds a model with freshly initialised parameters (seeded by `config.init_seed`).
+    ///
+    /// # Errors
+    /// [`GnnError::Config`] for an invalid configuration ([`NriConfig::validate`]) or
+    /// dimensions (no state dimension or encoder frame, sizes beyond `smg_nn::MAX_DIM`), and
+    /// the parameter store's refusal of layers beyond its size limit or the machine's memory.
     pub fn new(config: NriConfig, dims: NriDims) -> Result<Self, GnnError> {
         config.validate()?;
         if dims.state_dims == 0 || dims.encoder_frames == 0 {
@@ -300,6 +387,7 @@ impl Nri {
     /// Checks that `input` fits this model (dimensions and encoder frames).
     pub(crate) fn check_input(&self, input: &ForecastInput) -> Result<(), ModelError> {
         input.validate()?;
+        self.check_layers()?;
         let name = self.config.name();
         if input.state_dims() != self.dims.state_dims {
             return Err(unsupported(
@@ -621,11 +709,15 @@ impl Nri {
         let mut roll = Vec::with_capacity(horizon);
         match dec {
             Decoder::Mlp(m) => {
-                // Markovian: only the last context frame matters.
+                // Markovian: only the last context frame's state matters; every step, the
+                // first too, takes its action from step_actions (the ForwardModel contract:
+                // step h is driven by step_actions[h], the first of which repeats the last
+                // context action — read from step_actions all the same, as the baselines do,
+                // so that a caller's step_actions[0] is never silently replaced).
                 let x0 = s.tape.constant_from(&b.ctx[c - 1]);
                 let mut state = s.tape.slice_rows(x0, 0, ds);
                 for h in 0..horizon {
-                    let x = if h == 0 { x0 } else { attach(s, state, h) };
+                    let x = attach(s, state, h);
                     state = m.step(s, p, x, state, &zs, types.clone(), &b.graph);
                     roll.push(state);
                 }
@@ -641,11 +733,16 @@ impl Nri {
                 let mut hid: Option<Var> = None;
                 let mut state = None;
                 for t in 0..c + horizon - 1 {
-                    let (x, st) = if t < c {
-                        // Ground truth of context frame t (the last one carries step_actions[0],
-                        // which equals its own action).
+                    let (x, st) = if t + 1 < c {
+                        // Ground truth of context frame t with its own action (burn-in).
                         let x = s.tape.constant_from(&b.ctx[t]);
                         (x, s.tape.slice_rows(x, 0, ds))
+                    } else if t + 1 == c {
+                        // The last context frame steps to the first prediction: its state
+                        // with step_actions[0] (as in the MLP decoder above).
+                        let x = s.tape.constant_from(&b.ctx[t]);
+                        let st = s.tape.slice_rows(x, 0, ds);
+                        (attach(s, st, 0), st)
                     } else {
                         let st = state.unwrap_or_else(|| unreachable!("state set after burn-in"));
                         (attach(s, st, t + 1 - c), st)
@@ -816,7 +913,19 @@ impl Nri {
         s.tape.scale(sum, -T::ONE / T::from_usize(count))
     }
 
-    /// Edge-type probabilities (softmax of the encoder logits) for every edge of the batch.
+    /// Edge-type probabilities (softmax of the encoder logits) for every edge of the batch,
+    /// `[B, E, K]` in NRI edge order; an edge from or to an absent node (`input.mask`) has
+    /// probability 0 for every type (it does not exist; its softmax would look like a real
+    /// edge's), so [`EdgeProbs::argmax`] gives it type 0.
+    ///
+    /// The encoder reads `input.encoder` when it is set, else the context; either must have
+    /// exactly `dims.encoder_frames` frames (the window it was trained on: 50 frames for the
+    /// thesis' models, not the decoder's short context).
+    ///
+    /// # Errors
+    /// [`ModelError::Unsupported`] for an input of other state or action dimensions, units,
+    /// encoder frames, or fewer than 2 nodes, and for a model whose `config` or `dims` were
+    /// changed after it was built; the input's own checks (`ForecastInput::validate`).
     pub fn infer_graph(&self, input: &ForecastInput) -> Result<EdgeProbs, ModelError> {
         let b = self.prepare::<f32>(input, None)?;
         let mut s = Session::<f32>::new();
@@ -827,7 +936,11 @@ impl Nri {
         let (k, e) = (m.nrows(), m.ncols());
         let mut probs = Vec::with_capacity(k * e);
         for j in 0..e {
-            probs.extend_from_slice(m.col_as_slice(j));
+            if b.graph.edge_mask.get(j).copied().unwrap_or(true) {
+                probs.extend_from_slice(m.col_as_slice(j));
+            } else {
+                probs.extend(std::iter::repeat_n(0.0, k));
+            }
         }
         Ok(EdgeProbs {
             batch: input.batch(),
@@ -839,6 +952,9 @@ impl Nri {
 
     /// Saves the model to a directory: `model.json` (configuration and dimensions) and
     /// `weights.smgckpt` (a checkpoint), both written atomically.
+    ///
+    /// # Errors
+    /// [`GnnError`] naming the file that could not be created or written.
     pub fn save(&self, dir: &Path) -> Result<(), GnnError> {
         std::fs::create_dir_all(dir).map_err(|e| GnnError::File {
             path: dir.to_path_buf(),
@@ -861,6 +977,11 @@ impl Nri {
     }
 
     /// Loads a model saved by [`Nri::save`], checking that the weights fit its configuration.
+    ///
+    /// # Errors
+    /// [`GnnError`] naming the file: missing or unreadable, not JSON of a model description
+    /// (or one with invalid sizes), or a checkpoint that is damaged or of another
+    /// architecture.
     pub fn load(dir: &Path) -> Result<Self, GnnError> {
         let path = dir.join("model.json");
         let bytes = std::fs::read(&path).map_err(|e| GnnError::File {

@@ -149,8 +149,10 @@ impl Task for NriTask<'_> {
         Ok(self.batch_loss(s, p, self.train, &windows)?.0)
     }
 
-    /// Validation: the decoder's NLL on the argmax graph (or the cross-entropy for an
-    /// encoder-only model), averaged over windows.
+    /// Validation: the decoder's NLL, averaged over windows — on the encoder's argmax graph
+    /// for an unsupervised model, on the ground-truth graph for a supervised one (as it
+    /// decodes; its encoder's cross-entropy does not enter the model selection, which is
+    /// about prediction) — or the cross-entropy for an encoder-only model.
     fn valid_loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>) -> Result<f64, NnError> {
         let mut total = 0.0;
         for chunk in self.valid_windows.chunks(self.batch_size.max(1)) {
@@ -179,6 +181,12 @@ impl Task for NriTask<'_> {
 /// epoch with the best loss on `valid`. Both sets should be normalised with the training
 /// set's statistics (as every smg model is trained). Returns the trained model (best epoch)
 /// and the training report.
+///
+/// # Errors
+/// [`GnnError`] for an invalid configuration (naming the field), data sets whose dimensions,
+/// units or edges do not fit the configuration (e.g. a supervised variant on data without
+/// ground-truth edges), a checkpoint directory that cannot be written or holds another
+/// training, and a training that fails (a non-finite loss names epoch and batch).
 pub fn fit(
     train: &Dataset,
     valid: &Dataset,

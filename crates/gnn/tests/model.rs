@@ -364,12 +364,30 @@ fn absent_nodes_do_not_influence_present_ones() {
                 "absent nodes predict zeros"
             );
         }
+        // Their edges have probability 0 for every type (the softmax of whatever the encoder
+        // computed there looked like a real edge's); the others sum to 1, garbage or not.
+        let (ga, gb) = (
+            model.infer_graph(&a).unwrap(),
+            model.infer_graph(&b).unwrap(),
+        );
+        assert_eq!(ga, gb, "{dec:?}");
+        for (e, p) in ga.probs.chunks(ga.types).enumerate() {
+            let (i, j) = (e / (n - 1), e % (n - 1));
+            let j = if j >= i { j + 1 } else { j };
+            if i == 3 || j == 3 {
+                assert!(p.iter().all(|&x| x == 0.0), "{dec:?} edge {e}: {p:?}");
+            } else {
+                assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-5, "{dec:?}: {p:?}");
+            }
+        }
     }
 }
 
 #[test]
 fn prediction_uses_the_action_of_the_frame_it_steps_from() {
-    // Changing step_actions[h] may change predictions from step h on, never before.
+    // Changing step_actions[h] may change predictions from step h on, never before — h = 0
+    // too (the decoders read the last context frame's own action there, so a caller's
+    // step_actions[0] was ignored while the baselines used it).
     let cfg = NriConfig {
         encoder_hidden: 8,
         decoder_hidden: 8,
@@ -392,7 +410,7 @@ fn prediction_uses_the_action_of_the_frame_it_steps_from() {
         .unwrap();
         let (a, _) = input(1, 3, 4, 5, 2, 2, Some(4), 13);
         let base = model.predict(&a).unwrap();
-        for h in 1..5 {
+        for h in 0..5 {
             let mut b = a.clone();
             let o = h * 2;
             b.step_actions.data[o] += 0.5;
@@ -404,6 +422,68 @@ fn prediction_uses_the_action_of_the_frame_it_steps_from() {
                     step < h,
                     "{dec:?}: action {h} changed step {step}: {}",
                     !same
+                );
+            }
+        }
+    }
+}
+
+/// The public `config`/`dims` of a built model changed afterwards: refused by both inference
+/// entry points with an error that says so (an index or shape panic in a forward pass before).
+#[test]
+fn a_model_whose_config_was_changed_after_building_is_refused() {
+    let cfg = NriConfig {
+        encoder_hidden: 8,
+        decoder_hidden: 8,
+        ..NriConfig::default()
+    };
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 2,
+        encoder_frames: 4,
+    };
+    for dec in [DecoderKind::Mlp, DecoderKind::Rnn] {
+        let model = Nri::new(
+            NriConfig {
+                decoder: dec,
+                ..cfg.clone()
+            },
+            dims,
+        )
+        .unwrap();
+        let (a, _) = input(1, 3, 4, 5, 2, 2, Some(4), 13);
+        model.predict(&a).unwrap();
+        model.infer_graph(&a).unwrap();
+        type Change = (&'static str, fn(&mut Nri));
+        let changes: [Change; 6] = [
+            ("edge types", |m| m.config.edge_types = 3),
+            ("encoder frames", |m| m.dims.encoder_frames = 3),
+            ("decoder kind", |m| {
+                m.config.decoder = match m.config.decoder {
+                    DecoderKind::Mlp => DecoderKind::Rnn,
+                    DecoderKind::Rnn => DecoderKind::Mlp,
+                }
+            }),
+            ("decoder width", |m| m.config.decoder_hidden = 16),
+            ("encoder width", |m| m.config.encoder_hidden = 16),
+            ("tau", |m| m.config.tau = 0.0),
+        ];
+        for (what, change) in changes {
+            let mut m = model.clone();
+            change(&mut m);
+            let mut b = a.clone();
+            if what == "encoder frames" {
+                // an input the changed dims accept
+                b.encoder = None;
+            }
+            for e in [
+                m.predict(&b).map(|_| ()).unwrap_err(),
+                m.infer_graph(&b).map(|_| ()).unwrap_err(),
+            ] {
+                let text = e.to_string();
+                assert!(
+                    text.contains("changed after it was built"),
+                    "{dec:?} {what}: {text}"
                 );
             }
         }

@@ -59,7 +59,8 @@ fn supervised_encoder_recovers_the_chain_graph_on_testset0() {
     };
     let (model, report) = fit(&fit_part, &valid_part, &tcfg).unwrap();
     assert!(report.best_valid < report.valid_losses[0], "{report:?}");
-    assert_eq!(model.name(), "nri-rnn");
+    // an encoder-only model has no decoder to name it after
+    assert_eq!(model.name(), "nri-encoder");
 
     let spec = WindowSpec {
         encoder: Some(smg_data::FrameRange::new(0, 50)),
