@@ -9,9 +9,10 @@ use smg_experiments::standalone;
 /// Print the edge-type probabilities an NRI model infers from a sample's encoder frames.
 ///
 /// Edges are in NRI order: edge e = (i, j), i ≠ j, row-major, receiver i, sender j. The JSON
-/// output holds `probs` (E × K), the most probable type per edge, and the N × N matrix of
-/// those types (`matrix[i][j]`: receiver i, sender j), and `present` (N), the sample's node
-/// mask (edges of an absent node carry no information; the text output shows them as `-`).
+/// output holds `probs` (E × K; all 0 for an edge of an absent node), `types` (E: the most
+/// probable type per edge), the N × N matrix of those types (`matrix[i][j]`: receiver i,
+/// sender j) and `present` (N), the sample's node mask. An edge from or to an absent node,
+/// and the diagonal, have no type: `null` in `types` and `matrix`, `-` and `.` in the text.
 #[derive(Debug, Args)]
 pub struct InferGraphArgs {
     /// Model directory (an nri-mlp or nri-rnn written by `smg train`).
@@ -70,11 +71,18 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
     let n = data.dims().nodes;
     let k = p.types;
     let probs: Vec<Vec<f32>> = p.data.chunks(k).map(<[f32]>::to_vec).collect();
-    let types: Vec<usize> = probs
+    // An edge from or to an absent node, and the diagonal, have no type: null in the JSON
+    // (a 0 there read as "no edge" inferred), `-` and `.` in the text.
+    let types: Vec<Option<usize>> = probs
         .iter()
-        .map(|q| (0..q.len()).fold(0, |best, t| if q[t] > q[best] { t } else { best }))
+        .enumerate()
+        .map(|(e, q)| {
+            let (i, j) = smg_metrics::edge_endpoints(n, e)?;
+            (present[i] && present[j])
+                .then(|| (0..q.len()).fold(0, |best, t| if q[t] > q[best] { t } else { best }))
+        })
         .collect();
-    let mut matrix = vec![vec![0usize; n]; n];
+    let mut matrix: Vec<Vec<Option<usize>>> = vec![vec![None; n]; n];
     for (e, &t) in types.iter().enumerate() {
         if let Some((i, j)) = smg_metrics::edge_endpoints(n, e) {
             matrix[i][j] = t;
@@ -96,14 +104,10 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
             let cells: Vec<String> = row
                 .iter()
                 .enumerate()
-                .map(|(j, t)| {
-                    if i == j {
-                        ".".into()
-                    } else if !(present[i] && present[j]) {
-                        "-".into()
-                    } else {
-                        t.to_string()
-                    }
+                .map(|(j, t)| match t {
+                    _ if i == j => ".".into(),
+                    None => "-".into(),
+                    Some(t) => t.to_string(),
                 })
                 .collect();
             println!("{i:>3}  {}", cells.join(" "));

@@ -18,7 +18,7 @@ mod train;
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand, parser::ValueSource};
 
 /// Sensorimotor Graph: data sets, simulation, training and evaluation of action-conditioned
 /// relational forward models of soft robotic hands.
@@ -52,7 +52,17 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let mut cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    // `smg train` refuses flags that do not apply to the model chosen, but only those the
+    // user gave: their defaults are always there.
+    if let (Command::Train(a), Some(("train", m))) = (&mut cli.command, matches.subcommand()) {
+        a.given = m
+            .ids()
+            .filter(|id| m.value_source(id.as_str()) == Some(ValueSource::CommandLine))
+            .map(|id| id.as_str().to_string())
+            .collect();
+    }
     let result = match cli.command {
         Command::Data(cmd) => data::run(cmd),
         Command::Simulate(args) => simulate::run(args),

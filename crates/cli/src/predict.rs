@@ -10,8 +10,10 @@ use smg_experiments::standalone;
 /// of one sample, and print (or write) the predicted and true states in the data's units.
 ///
 /// The model sees the context frames START … START + context − 1 (its own burn-in out of
-/// them) and the known actions; output rows: step, frame, node, predicted state…, true
-/// state… (CSV), or JSON with `prediction` and `truth` (H × N × Ds).
+/// them) and the known actions; output rows: step, frame, node, present, predicted state…,
+/// true state… (CSV), or JSON with `prediction` and `truth` (H × N × Ds) and `present` (N).
+/// A node that is absent in the sample (`present` 0 / false: e.g. a finger the hand does not
+/// have) is predicted as zeros and is no part of any error: leave it out when comparing.
 #[derive(Debug, Args)]
 pub struct PredictArgs {
     /// Model directory (written by `smg train`).
@@ -83,6 +85,7 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
         .with_context(|| format!("predicting sample {} from frame {}", a.sample, a.start))?;
     let s = pred.shape;
     let first = a.start + rec.context;
+    let present = data.sample_mask(a.sample).to_vec();
     let text = if a.json {
         let nest = |t: &smg_data::StateTensor| -> Vec<Vec<Vec<f32>>> {
             (0..s.frames)
@@ -90,11 +93,11 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
                 .collect()
         };
         serde_json::to_string_pretty(&serde_json::json!({
-            "sample": a.sample, "first_predicted_frame": first,
+            "sample": a.sample, "first_predicted_frame": first, "present": present,
             "prediction": nest(&pred), "truth": nest(&truth),
         }))? + "\n"
     } else {
-        let mut out = String::from("step,frame,node");
+        let mut out = String::from("step,frame,node,present");
         for d in 0..s.dims {
             out.push_str(&format!(",pred_{d}"));
         }
@@ -107,9 +110,10 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
                 let p: Vec<String> = pred.at(0, h, n).iter().map(f32::to_string).collect();
                 let t: Vec<String> = truth.at(0, h, n).iter().map(f32::to_string).collect();
                 out.push_str(&format!(
-                    "{},{},{n},{},{}\n",
+                    "{},{},{n},{},{},{}\n",
                     h + 1,
                     first + h,
+                    u8::from(present.get(n).copied().unwrap_or(true)),
                     p.join(","),
                     t.join(",")
                 ));

@@ -53,8 +53,13 @@ impl ModelArg {
 /// settings and the data files' checksums are kept in DIR/smg-train-request.json: a rerun with
 /// other settings or other data is refused rather than mixed into the saved training.
 ///
-/// Example: smg train --model nri-rnn --train data/trainset.smg --valid data/testset0.smg
-/// --epochs 50 --out runs/nri-rnn
+/// The training-loop flags (--hidden, --epochs, --batch-size, --lr, --patience, --seed) do not
+/// apply to linear (a least-squares fit; its optional refinement is set with --config) and,
+/// with --prediction-steps, --stride and --config, not to hold-last: given there, they are
+/// refused rather than ignored.
+///
+/// Example: smg train --model nri-rnn --train data/thesis/trainset.smg --valid
+/// data/thesis/testset0.smg --epochs 50 --out runs/nri-rnn
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     /// Model family.
@@ -63,7 +68,7 @@ pub struct TrainArgs {
     /// NRI: decode on the ground-truth graph and train the encoder on it (needs edges).
     #[arg(long)]
     pub supervised: bool,
-    /// NRI: number of edge types K (3 = none / toward tip / toward base).
+    /// NRI: number of edge types K, 2 to 8 (3 = none / toward tip / toward base).
     #[arg(long, default_value_t = 2)]
     pub edge_types: usize,
     /// Training data set (.smg).
@@ -91,7 +96,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 10)]
     pub prediction_steps: usize,
     /// Context frames before the predicted ones (models use their own burn-in out of these:
-    /// LSTM 50, NRI-rnn 5, LINEAR/MLP their 5–6 input frames).
+    /// LSTM the last min(50, C), NRI-rnn min(5, C), NRI-mlp the last 1, LINEAR/MLP their 5–6
+    /// input frames).
     #[arg(long, default_value_t = 50)]
     pub context: usize,
     /// NRI encoder frames (frames 0 .. N of each sample; at most --context) [default: 50, or
@@ -110,6 +116,39 @@ pub struct TrainArgs {
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,
+    /// The ids of the flags given on the command line (not defaulted), set by `main`.
+    #[arg(skip)]
+    pub given: Vec<String>,
+}
+
+/// Flags `model` does not read, as (argument id, flag): LINEAR is a least-squares fit (its
+/// optional gradient refinement takes its settings from `--config`, `{"refine": {…}}`), and
+/// hold-last has nothing to fit.
+fn ignored_flags(model: ModelKind) -> &'static [(&'static str, &'static str)] {
+    const LOOP: [(&str, &str); 6] = [
+        ("hidden", "--hidden"),
+        ("epochs", "--epochs"),
+        ("batch_size", "--batch-size"),
+        ("lr", "--lr"),
+        ("patience", "--patience"),
+        ("seed", "--seed"),
+    ];
+    const ALL: [(&str, &str); 9] = [
+        LOOP[0],
+        LOOP[1],
+        LOOP[2],
+        LOOP[3],
+        LOOP[4],
+        LOOP[5],
+        ("prediction_steps", "--prediction-steps"),
+        ("stride", "--stride"),
+        ("config", "--config"),
+    ];
+    match model {
+        ModelKind::Linear => &LOOP,
+        ModelKind::HoldLast => &ALL,
+        _ => &[],
+    }
 }
 
 /// Loads a `.smg` data set, with a hint for NumPy files.
@@ -163,6 +202,26 @@ fn validate(a: &TrainArgs) -> anyhow::Result<()> {
         bail!("--lr {}: expected a finite number > 0", a.lr);
     }
     let kind = a.model.kind();
+    let ignored: Vec<&str> = ignored_flags(kind)
+        .iter()
+        .filter(|(id, _)| a.given.iter().any(|g| g == id))
+        .map(|&(_, flag)| flag)
+        .collect();
+    if !ignored.is_empty() {
+        bail!(
+            "{} {} not apply to --model {} ({}); leave {} out",
+            ignored.join(", "),
+            if ignored.len() == 1 { "does" } else { "do" },
+            kind.name(),
+            if kind == ModelKind::Linear {
+                "a least-squares fit without a training loop; its optional gradient refinement \
+                 takes its settings from --config, {\"refine\": {…}}"
+            } else {
+                "the untrained reference: it repeats the last context frame"
+            },
+            if ignored.len() == 1 { "it" } else { "them" }
+        );
+    }
     if !kind.is_nri() && (a.supervised || a.edge_types != 2) {
         bail!("--supervised and --edge-types apply to nri-mlp and nri-rnn only");
     }

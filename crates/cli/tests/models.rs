@@ -66,9 +66,39 @@ fn train_evaluate_infer_predict_round_trip() {
         "--valid",
         s(&valid),
     ];
-    args.extend(small);
+    // The training-loop flags do not apply to LINEAR's least squares: refused when given
+    // (they were silently ignored), named with what to do instead.
+    let mut with_loop = args.clone();
+    with_loop.extend(small);
+    with_loop.extend(["--out", s(&lin)]);
+    let e = fails(&with_loop);
+    assert!(
+        e.contains("--hidden, --epochs, --batch-size do not apply to --model linear")
+            && e.contains("--config"),
+        "{e}"
+    );
+    assert!(!lin.exists(), "nothing written");
+    args.extend(&small[..4]);
     args.extend(["--out", s(&lin)]);
     ok(&args);
+    // hold-last fits nothing: --stride (read by LINEAR) is refused there too.
+    let e = fails(&[
+        "train",
+        "--model",
+        "hold-last",
+        "--train",
+        s(&train),
+        "--valid",
+        s(&valid),
+        "--stride",
+        "10",
+        "--out",
+        s(&d.join("hold")),
+    ]);
+    assert!(
+        e.contains("--stride does not apply to --model hold-last"),
+        "{e}"
+    );
     let json: serde_json::Value = serde_json::from_str(&ok(&[
         "evaluate",
         "--checkpoint",
@@ -149,6 +179,11 @@ fn train_evaluate_infer_predict_round_trip() {
     ]))
     .unwrap();
     assert_eq!(g["types"].as_array().unwrap().len(), 132);
+    // the diagonal has no type (a 0 read as "no edge inferred"); every node is present here
+    assert!(
+        g["matrix"][0][0].is_null() && g["matrix"][0][1].is_u64(),
+        "{g}"
+    );
     let p: serde_json::Value = serde_json::from_str(&ok(&[
         "predict",
         "--checkpoint",
@@ -162,6 +197,24 @@ fn train_evaluate_infer_predict_round_trip() {
     .unwrap();
     assert_eq!(p["prediction"].as_array().unwrap().len(), 5);
     assert_eq!(p["first_predicted_frame"], 10);
+    assert_eq!(p["present"].as_array().unwrap().len(), 12, "{p}");
+    let csv = ok(&[
+        "predict",
+        "--checkpoint",
+        s(&nri),
+        "--data",
+        s(&valid),
+        "--horizon",
+        "2",
+    ]);
+    let mut lines = csv.lines();
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("step,frame,node,present,pred_0")
+    );
+    assert!(lines.next().unwrap().starts_with("1,10,0,1,"), "{csv}");
 
     // Bad input: a clear error naming the flag, not a panic.
     let out = smg(&["evaluate", "--checkpoint", s(d), "--data", s(&valid)]);
@@ -325,8 +378,8 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
     // The same command again: the finished training is reused.
     assert!(run(&["--context", "10"]).status.success());
     // Other settings into the same directory: refused, naming what differs.
-    let e = err(&["--context", "10", "--lr", "0.01"]);
-    assert!(e.contains("lr: 0.0005 → 0.01"), "{e}");
+    let e = err(&["--context", "10", "--prediction-steps", "5"]);
+    assert!(e.contains("prediction_steps: 10 → 5"), "{e}");
     let e = err(&["--context", "10", "--stride", "1"]);
     assert!(e.contains("stride: 5 → 1"), "{e}");
 
