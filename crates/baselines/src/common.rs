@@ -29,7 +29,8 @@ pub enum Loss {
         /// σ².
         variance: f64,
     },
-    /// Mean squared error over present nodes, state dims and predicted steps.
+    /// Mean squared error over present nodes, state dims and predicted steps (and, for the
+    /// LSTM with `burn_in_loss`, its burn-in's one-step predictions too).
     Mse,
 }
 
@@ -263,7 +264,9 @@ pub struct FitReport {
     /// The gradient training (MLP, LSTM, refined LINEAR).
     pub train: Option<TrainReport>,
     /// LINEAR with refinement: whether the refined parameters were kept (`false`: the
-    /// closed-form solution had the lower validation roll-out MSE and was restored).
+    /// closed-form solution had the lower validation roll-out MSE and was restored); `None`
+    /// without refinement or while it is unfinished (a run stopped by `max_epochs_this_run`:
+    /// the model holds the last epoch's parameters until the training is resumed to its end).
     pub refinement_kept: Option<bool>,
     /// Training windows (or least-squares rows for an unrefined LINEAR).
     pub train_windows: usize,

@@ -221,7 +221,10 @@ impl LinearModel {
                 if !kept && r.finished {
                     model.set_solution(&w);
                 }
-                refinement_kept = Some(kept || !r.finished);
+                // Decided only when the refinement finished (an interrupted one — a
+                // `max_epochs_this_run` stop — holds its last epoch's parameters: neither
+                // kept nor restored yet).
+                refinement_kept = r.finished.then_some(kept);
                 (Some(r), tw, vw)
             }
             None => (None, normal.rows, windows.len()),

@@ -380,6 +380,8 @@ impl LstmModel {
     /// Trains the LSTM on `train` (windows of `burn_in` context frames and the configured
     /// horizon) through burn-in and roll-out, selecting the epoch with the lowest validation
     /// roll-out MSE on `valid`. Absent nodes are zero in the input and excluded from the loss.
+    /// The best epoch is restored once the training has finished (`report.train.finished`);
+    /// a run stopped by `FitOptions::max_epochs_this_run` returns its last epoch's parameters.
     pub fn fit(
         train: &Dataset,
         valid: &Dataset,

@@ -95,7 +95,9 @@ impl MlpModel {
 
     /// Trains an MLP on `train` through the multi-step roll-out, selecting the epoch with the
     /// lowest validation roll-out MSE on `valid` (smg-nn's loop: checkpoints, resume, early
-    /// stopping). Absent nodes are zero in the input and excluded from the loss.
+    /// stopping). Absent nodes are zero in the input and excluded from the loss. The best
+    /// epoch is restored once the training has finished (`report.train.finished`); a run
+    /// stopped by `FitOptions::max_epochs_this_run` returns its last epoch's parameters.
     pub fn fit(
         train: &Dataset,
         valid: &Dataset,

@@ -259,6 +259,22 @@ fn linear_refinement_trains_through_the_roll_out_and_is_kept_only_if_better() {
     let bad = LinearModel::fit(&train, &valid, &bad_cfg, &FitOptions::default()).unwrap();
     assert_eq!(bad.report.refinement_kept, Some(false));
     assert_eq!(bad.model.weight(), closed.model.weight());
+
+    // An interrupted refinement has decided nothing yet (it was reported as kept).
+    let dir = tempfile::tempdir().unwrap();
+    let part = LinearModel::fit(
+        &train,
+        &valid,
+        &bad_cfg,
+        &FitOptions {
+            checkpoint: Some(dir.path().join("lin.ckpt")),
+            max_epochs_this_run: Some(1),
+            progress: false,
+        },
+    )
+    .unwrap();
+    assert!(!part.report.train.as_ref().unwrap().finished);
+    assert_eq!(part.report.refinement_kept, None);
 }
 
 #[test]

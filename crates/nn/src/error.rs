@@ -154,7 +154,35 @@ pub enum NnError {
         batch: usize,
         /// The loss value.
         value: f64,
-        /// Last epoch whose state was checkpointed, if any.
+        /// The last epoch completed before it (the parameters are rolled back to its end,
+        /// which is also the checkpoint on disk when the training writes one), if any.
+        last_good_epoch: Option<usize>,
+    },
+    /// Training produced NaN or infinite gradients from a finite loss.
+    #[error(
+        "non-finite gradients (global norm {norm}) in epoch {} (batch {}, both counted from 1) \
+         although the loss was finite; {}",
+        .epoch + 1,
+        .batch + 1,
+        match .last_good_epoch {
+            Some(e) => format!(
+                "the parameters are rolled back to the end of epoch {}, the last good one (its \
+                 checkpoint, if the training writes one, is kept)",
+                e + 1
+            ),
+            None => "no epoch had finished (a smaller learning rate or gradient clipping \
+                     cannot help a NaN: look for an operation with no derivative there)"
+                .to_string(),
+        }
+    )]
+    NonFiniteGradient {
+        /// Epoch (0-based).
+        epoch: usize,
+        /// Mini-batch within the epoch.
+        batch: usize,
+        /// The gradients' global norm (NaN or infinite).
+        norm: f64,
+        /// As for [`NnError::NonFiniteLoss`].
         last_good_epoch: Option<usize>,
     },
     /// A training configuration value is invalid.

@@ -49,7 +49,8 @@ pub struct EpochEnd<'a> {
     pub epoch: usize,
     /// Maximum epochs of the training.
     pub epochs: usize,
-    /// Mean training loss of the epoch.
+    /// Mean training loss of the epoch: the mean of its batches' losses (each batch counts
+    /// once, a short last batch as much as a full one).
     pub train_loss: f64,
     /// Validation loss after the epoch.
     pub valid_loss: f64,
@@ -274,6 +275,19 @@ fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
     Ok(())
 }
 
+/// The value of a task's training loss, which must be a 1 × 1 value ([`NnError::Task`]
+/// otherwise: a task that returned, say, a per-item loss row panicked in the tape).
+fn scalar_loss(s: &Session<f32>, loss: smg_autodiff::Var) -> Result<f64, NnError> {
+    let (r, c) = s.tape.shape(loss);
+    if (r, c) != (1, 1) {
+        return Err(NnError::Task(format!(
+            "the training loss is a {r} x {c} value; expected a scalar (1 x 1): reduce it, e.g. \
+             with a mean"
+        )));
+    }
+    Ok(f64::from(s.tape.scalar(loss)))
+}
+
 /// Trains the parameters in `store` on `task`.
 ///
 /// Each epoch visits the training examples in a seeded random order in mini-batches, then
@@ -284,9 +298,10 @@ fn validate(cfg: &TrainConfig, n: usize) -> Result<(), NnError> {
 /// and an existing checkpoint is resumed: the result is bit-identical to an uninterrupted run.
 /// `arch_hash` (see [`checkpoint::architecture_hash`]) guards against resuming another model.
 ///
-/// A NaN or infinite training loss stops training with [`NnError::NonFiniteLoss`]; `store` is
-/// restored to its state at the start of that epoch and the checkpoint on disk (the last good
-/// epoch) is left untouched.
+/// A NaN or infinite training loss stops training with [`NnError::NonFiniteLoss`], and a
+/// finite loss with NaN or infinite gradients with [`NnError::NonFiniteGradient`]; either way
+/// `store` is restored to its state at the start of that epoch and the checkpoint on disk (the
+/// last good epoch) is left untouched.
 pub fn train<M: Task>(
     task: &M,
     store: &mut ParamStore<f32>,
@@ -367,7 +382,7 @@ impl<M: Task> Stepper<M> for Sequential {
         let s = &mut self.0;
         s.begin(Mode::Train, seed);
         let loss = task.train_loss(s, store, batch)?;
-        let value = s.tape.scalar(loss) as f64;
+        let value = scalar_loss(s, loss)?;
         if value.is_finite() {
             grads.zero();
             s.tape.backward(loss, grads);
@@ -404,7 +419,7 @@ impl<M: Task + Sync> Stepper<M> for Sharded {
             .map(|(i, ((s, g), part))| {
                 s.begin(Mode::Train, mix_seed(seed, &[3, i as u64]));
                 let loss = task.train_loss(s, p, part)?;
-                let v = s.tape.scalar(loss) as f64;
+                let v = scalar_loss(s, loss)?;
                 g.zero();
                 if v.is_finite() {
                     s.tape.backward(loss, g);
@@ -496,7 +511,7 @@ fn run<M: Task, S: Stepper<M>>(
     let remaining = cfg.epochs.saturating_sub(state.epochs_done);
     let bar = if cfg.progress && std::io::stderr().is_terminal() && !state.stopped {
         ProgressBar::with_draw_target(
-            Some((remaining * batches_per_epoch) as u64),
+            Some(remaining.saturating_mul(batches_per_epoch) as u64),
             ProgressDrawTarget::stderr(),
         )
     } else {
@@ -537,6 +552,19 @@ fn run<M: Task, S: Stepper<M>>(
                 });
             }
             total += value;
+            // A finite loss can still have NaN or infinite gradients (a square root at 0, an
+            // f32 overflow in a long roll-out): stepping them would write NaN into every
+            // parameter and then into the epoch's checkpoint, which no resume gets past.
+            let norm = grads.global_norm();
+            if !norm.is_finite() {
+                crate::optim::copy_store(store, &epoch_start);
+                return Err(NnError::NonFiniteGradient {
+                    epoch,
+                    batch: b,
+                    norm,
+                    last_good_epoch: epoch.checked_sub(1),
+                });
+            }
             if let Some(c) = cfg.clip_norm {
                 clip_grad_norm(&mut grads, c)?;
             }

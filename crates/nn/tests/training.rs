@@ -141,6 +141,10 @@ struct Regression {
     head: Mlp,
     /// Make the loss NaN from this many calls on (for the NaN test).
     poison_after: Option<usize>,
+    /// Keep the loss finite but make its gradients NaN from this many calls on.
+    poison_grads_after: Option<usize>,
+    /// Return the per-item squared errors (1 × batch) instead of their mean.
+    row_loss: bool,
     calls: std::cell::Cell<usize>,
     /// Every `on_epoch_end`.
     ends: std::cell::RefCell<Vec<EpochLog>>,
@@ -170,6 +174,8 @@ impl Regression {
             block,
             head,
             poison_after: None,
+            poison_grads_after: None,
+            row_loss: false,
             calls: std::cell::Cell::new(0),
             ends: std::cell::RefCell::new(Vec::new()),
         }
@@ -207,7 +213,24 @@ impl Task for Regression {
                 self.y[(0, batch[j])]
             }
         });
-        Ok(self.loss(s, p, x, y))
+        if self.row_loss {
+            let h = self.block.forward(s, p, x, None);
+            let o = self.head.forward(s, p, h);
+            let e = s.tape.sub(o, y);
+            return Ok(s.tape.square(e));
+        }
+        let l = self.loss(s, p, x, y);
+        if self
+            .poison_grads_after
+            .is_some_and(|k| self.calls.get() > k)
+        {
+            // + sqrt((l − l)²): 0 in the forward pass, NaN in the backward (√ at 0)
+            let z = s.tape.sub(l, l);
+            let z = s.tape.square(z);
+            let z = s.tape.sqrt(z);
+            return Ok(s.tape.add(l, z));
+        }
+        Ok(l)
     }
 
     fn valid_loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>) -> Result<f64, NnError> {
@@ -346,6 +369,63 @@ fn resume_equals_uninterrupted() {
     let again = train(&task3, &mut s3, &cfg, arch).unwrap();
     assert_eq!(again.epochs_done, 7);
     assert_eq!(tensors(&s3), tensors(&s1));
+}
+
+/// A finite loss whose gradients are NaN: stepping them wrote NaN into the parameters and the
+/// epoch's checkpoint (the NaN validation loss only counted as "no improvement"), so every
+/// resume failed again.
+#[test]
+fn non_finite_gradients_stop_before_the_step_and_keep_the_last_good_checkpoint() {
+    let dir = tmpdir("nan-grad");
+    let path = dir.path().join("ck.smgckpt");
+    let mut store = ParamStore::new();
+    let mut task = Regression::new(&mut store, 3);
+    task.poison_grads_after = Some(6 * 2 + 3); // 6 batches per epoch: epoch 2, batch 3
+    let arch = architecture_hash("nan-grad", &store);
+    let err = train(&task, &mut store, &config(5, Some(path.clone())), arch).unwrap_err();
+    match &err {
+        NnError::NonFiniteGradient {
+            epoch,
+            batch,
+            norm,
+            last_good_epoch,
+        } => {
+            assert_eq!((*epoch, *batch, *last_good_epoch), (2, 3, Some(1)));
+            assert!(!norm.is_finite());
+        }
+        e => panic!("unexpected error {e}"),
+    }
+    assert!(err.to_string().contains("non-finite gradients"), "{err}");
+    // The parameters and the checkpoint are those after epoch 2 (counted from 1), all finite.
+    let finite = |s: &ParamStore<f32>| {
+        (0..s.len()).all(|i| {
+            let m = s.value(smg_autodiff::ParamId(i as u32));
+            (0..m.ncols()).all(|j| m.col_as_slice(j).iter().all(|x| x.is_finite()))
+        })
+    };
+    assert!(finite(&store));
+    let ck = Checkpoint::load(&path, arch).unwrap();
+    assert_eq!(ck.epoch, 2);
+    // Resuming without the poison goes on from there.
+    task.poison_grads_after = None;
+    let report = train(&task, &mut store, &config(5, Some(path)), arch).unwrap();
+    assert_eq!(report.epochs_done, 5);
+    assert!(finite(&store));
+}
+
+/// A task whose loss is not a scalar: an error naming the shape (a panic in the tape before;
+/// the sharded loop reads its losses through the same check).
+#[test]
+fn a_training_loss_that_is_not_a_scalar_is_an_error() {
+    let mut store = ParamStore::new();
+    let mut task = Regression::new(&mut store, 3);
+    task.row_loss = true;
+    let arch = architecture_hash("row", &store);
+    let e = train(&task, &mut store, &config(2, None), arch).unwrap_err();
+    assert!(
+        matches!(&e, NnError::Task(m) if m.contains("1 x 16") && m.contains("scalar")),
+        "{e}"
+    );
 }
 
 #[test]
