@@ -377,6 +377,32 @@ impl NormalEquations {
                 "few enough for LINEAR's (features + 1)² normal equations to fit in 2^30 f64 values",
             ));
         }
+        // One Gram matrix and one cross-product matrix per distinct node-mask pattern (the
+        // thesis' data have hundreds of finger configurations): all of them together must fit,
+        // or the allocation aborted the process (only one matrix was bounded).
+        let n_patterns = (0..d.samples)
+            .map(|i| ds.sample_mask(i))
+            .collect::<std::collections::BTreeSet<_>>()
+            .len();
+        let per_pattern = (n_in + 1)
+            .checked_mul(n_in + 1 + n_out)
+            .and_then(|e| e.checked_mul(std::mem::size_of::<f64>()));
+        let mib = per_pattern
+            .and_then(|b| b.checked_mul(n_patterns))
+            .map_or(u64::MAX, |b| (b >> 20) as u64);
+        if let Some(have) = smg_data::memory::total_mib()
+            && mib > have / 2
+        {
+            return Err(config(
+                "input features",
+                n_in,
+                format!(
+                    "few enough for LINEAR's normal equations of the training set's \
+                     {n_patterns} node-mask patterns ({mib} MiB of f64 matrices) to fit in half \
+                     of this machine's {have} MiB: fewer input frames"
+                ),
+            ));
+        }
         let (c, a) = (input.state_frames, input.used_action_frames(dims));
         let (nn, ds_) = (dims.nodes, dims.state_dims);
         // Per mask pattern: G, R, count (BTreeMap: a fixed summation order).
