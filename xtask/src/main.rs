@@ -487,12 +487,26 @@ fn version_of(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
 }
 
 /// `files-<hash>` of every file under `paths` (files or directories, relative to `root`) minus
-/// `exclude`: their relative paths and contents in path order. A file that cannot be read
-/// counts by its path and the error, so it changes the key rather than dropping out of it.
+/// `exclude`: their relative paths (with `/`) and contents in path order. Hidden files and
+/// editor leftovers (`.*`, `*~`, `*.swp`, `*.orig`, `*.bak`), which git would not track
+/// either, are left out, so an open editor or a copy made on another system keeps the key; a
+/// symbolic link counts by its target's path, never followed (no cycles). A file that cannot
+/// be read counts by its path and the error, so it changes the key rather than dropping out.
 fn files_version(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
+    fn ignored(name: &str) -> bool {
+        name.starts_with('.')
+            || name.ends_with('~')
+            || [".swp", ".orig", ".bak"].iter().any(|e| name.ends_with(e))
+    }
     fn walk(root: &Path, rel: String, out: &mut Vec<String>) {
         let full = root.join(&rel);
-        if full.is_dir() {
+        let Ok(meta) = std::fs::symlink_metadata(&full) else {
+            return;
+        };
+        if meta.file_type().is_symlink() {
+            let target = std::fs::read_link(&full).unwrap_or_default();
+            out.push(format!("{rel} -> {}", target.to_string_lossy()));
+        } else if meta.is_dir() {
             let mut names: Vec<String> = std::fs::read_dir(&full)
                 .map(|d| {
                     d.filter_map(|e| e.ok())
@@ -500,11 +514,12 @@ fn files_version(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
                         .collect()
                 })
                 .unwrap_or_default();
+            names.retain(|n| !ignored(n));
             names.sort();
             for n in names {
                 walk(root, format!("{rel}/{n}"), out);
             }
-        } else if full.exists() {
+        } else {
             out.push(rel);
         }
     }
@@ -519,6 +534,9 @@ fn files_version(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
     for f in &files {
         bytes.extend(f.as_bytes());
         bytes.push(0);
+        if f.contains(" -> ") {
+            continue; // a link: its target's path is the entry
+        }
         match std::fs::read(root.join(f)) {
             Ok(b) => {
                 bytes.extend((b.len() as u64).to_le_bytes());
@@ -1204,12 +1222,15 @@ mod tests {
         std::fs::write(d.join("crates/x/Cargo.toml"), "[package]\n").unwrap();
         let paths = ["crates/x/src", "crates/x/Cargo.toml"];
         let exclude = ["crates/x/src/report.rs"];
-        // A temp directory is no git checkout (the constant `untracked` was returned here).
-        let v = |d: &Path| version_of(d, &paths, &exclude);
+        let v = |d: &Path| files_version(d, &paths, &exclude);
         let base = v(&d);
         assert!(base.starts_with("files-"), "{base}");
         assert_eq!(v(&d), base, "deterministic");
-        assert_eq!(files_version(&d, &paths, &exclude), base);
+        // Outside a git checkout version_of is this (it returned the constant `untracked`);
+        // a temporary directory is normally none, unless TMPDIR lies inside one.
+        if git(&d, &["rev-parse", "--git-dir"]).is_none() {
+            assert_eq!(version_of(&d, &paths, &exclude), base);
+        }
         // An edit of a keyed file, a new file, a renamed one and the manifest change it ...
         std::fs::write(src.join("sub/m.rs"), "pub fn b() { 1; }\n").unwrap();
         let edited = v(&d);
@@ -1224,9 +1245,21 @@ mod tests {
         std::fs::write(d.join("crates/x/Cargo.toml"), "[package]\nname = \"x\"\n").unwrap();
         let manifest = v(&d);
         assert_ne!(manifest, edited);
-        // ... an excluded module does not.
+        // ... an excluded module, an editor's swap file or backup and a hidden file do not.
         std::fs::write(src.join("report.rs"), "// another table layout\n").unwrap();
+        for junk in [".lib.rs.swp", "lib.rs~", "m.rs.orig", ".DS_Store"] {
+            std::fs::write(src.join(junk), "junk").unwrap();
+        }
         assert_eq!(v(&d), manifest);
+        // A symbolic link counts by its target, and a cycle is not walked.
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink("..", src.join("sub/up")).unwrap();
+            let linked = v(&d);
+            assert_ne!(linked, manifest);
+            std::fs::remove_file(src.join("sub/up")).unwrap();
+            assert_eq!(v(&d), manifest);
+        }
         std::fs::remove_dir_all(&d).unwrap();
     }
 

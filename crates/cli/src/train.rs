@@ -55,8 +55,8 @@ impl ModelArg {
 ///
 /// The training-loop flags (--hidden, --epochs, --batch-size, --lr, --patience, --seed) do not
 /// apply to linear (a least-squares fit; its optional refinement is set with --config) and,
-/// with --prediction-steps, --stride and --config, not to hold-last: given there, they are
-/// refused rather than ignored.
+/// with --stride and --config, not to hold-last: given there, they are refused rather than
+/// ignored.
 ///
 /// Example: smg train --model nri-rnn --train data/thesis/trainset.smg --valid
 /// data/thesis/testset0.smg --epochs 50 --out runs/nri-rnn
@@ -133,14 +133,14 @@ fn ignored_flags(model: ModelKind) -> &'static [(&'static str, &'static str)] {
         ("patience", "--patience"),
         ("seed", "--seed"),
     ];
-    const ALL: [(&str, &str); 9] = [
+    // (--prediction-steps stays: it sizes the windows hold-last is checked and evaluated on.)
+    const ALL: [(&str, &str); 8] = [
         LOOP[0],
         LOOP[1],
         LOOP[2],
         LOOP[3],
         LOOP[4],
         LOOP[5],
-        ("prediction_steps", "--prediction-steps"),
         ("stride", "--stride"),
         ("config", "--config"),
     ];

@@ -400,46 +400,73 @@ pub fn run_with_data_and_report(
     Ok((res, report))
 }
 
-/// The report into `root` (whose lock the caller holds), and no stale partial report beside it.
+/// The report into `root` (whose lock the caller holds), and no stale partial report beside
+/// it. Removing that one is best effort: a `--report-only` pass may be writing into it at this
+/// moment, and a leftover partial report must not fail a run that has finished its work.
 fn write_locked_report(res: &RunResults, root: &Path) -> Result<PathBuf> {
     let report = crate::report::write(res, root)?;
     let partial = root.join(PARTIAL_REPORT_DIR);
-    if partial.is_dir() {
-        std::fs::remove_dir_all(&partial)
-            .map_err(|e| ExpError::io("remove the stale partial report", &partial, e))?;
+    if partial.is_dir()
+        && let Err(e) = std::fs::remove_dir_all(&partial)
+    {
+        eprintln!(
+            "note: could not remove the stale partial report {} ({e}); {} is the current one",
+            partial.display(),
+            report.display()
+        );
     }
     Ok(report)
 }
 
+/// What the lock file says while a `--report-only` pass holds it (for a refused run).
+const REPORT_ONLY_PURPOSE: &str = "a --report-only pass, for a few seconds: start again";
+
+/// The lock of `root` for a `--report-only` pass: `Some` when taken, `None` when a run holds
+/// it (or `root` does not exist: it holds no data either, which `collect` reports).
+fn report_only_lock(root: &Path) -> Result<Option<store::DirLock>> {
+    if !root.is_dir() {
+        return Ok(None);
+    }
+    match store::DirLock::acquire_for(root, SUITE_HINT, REPORT_ONLY_PURPOSE) {
+        Ok(lock) => {
+            if let Some(note) = lock.note() {
+                eprintln!("{note}");
+            }
+            Ok(Some(lock))
+        }
+        Err(ExpError::Busy { .. }) => Ok(None),
+        Err(e) => Err(e),
+    }
+}
+
 /// A `--report-only` pass: `collect` the finished cells and write their report, into `root`
-/// under its lock when no run holds it, else into `root`/[`PARTIAL_REPORT_DIR`].
+/// under its lock when no run holds it, else into `root`/[`PARTIAL_REPORT_DIR`]. A run that
+/// ended while the partial report was written leaves the lock free: the pass then collects
+/// again and writes the report into `root` after all (so it never leaves a stale partial
+/// report beside the run's final one).
 fn report_only_pass(
     root: &Path,
-    collect: impl FnOnce() -> Result<RunResults>,
+    collect: impl Fn() -> Result<RunResults>,
 ) -> Result<(RunResults, PathBuf)> {
-    // (A directory that does not exist yet holds no data either: `collect` says so.)
-    let lock = if root.is_dir() {
-        match store::DirLock::acquire_with_hint(root, SUITE_HINT) {
-            Ok(lock) => {
-                if let Some(note) = lock.note() {
-                    eprintln!("{note}");
-                }
-                Some(lock)
-            }
-            Err(ExpError::Busy { .. }) => None,
-            Err(e) => return Err(e),
-        }
-    } else {
-        None
-    };
-    let busy = root.is_dir() && lock.is_none();
+    let existed = root.is_dir();
+    if let Some(_lock) = report_only_lock(root)? {
+        let res = collect()?;
+        let report = write_locked_report(&res, root)?;
+        return Ok((res, report));
+    }
     let res = collect()?;
-    let report = if busy {
-        crate::report::write(&res, &root.join(PARTIAL_REPORT_DIR))?
-    } else {
-        write_locked_report(&res, root)?
-    };
-    Ok((res, report))
+    if !existed {
+        // nothing there to race with (only a test's in-memory data gets this far)
+        let report = crate::report::write(&res, root)?;
+        return Ok((res, report));
+    }
+    let partial = crate::report::write(&res, &root.join(PARTIAL_REPORT_DIR))?;
+    if let Some(_lock) = report_only_lock(root)? {
+        let res = collect()?;
+        let report = write_locked_report(&res, root)?;
+        return Ok((res, report));
+    }
+    Ok((res, partial))
 }
 
 /// [`run`], returning the lock it holds (`None` for `--report-only`).
@@ -462,8 +489,9 @@ fn run_holding(
             ));
         }
     }
-    // One run at a time per results directory, from before its data are made (a reader,
-    // --report-only, takes no lock).
+    // One run at a time per results directory, from before its data are made (a
+    // --report-only pass reads here without the lock; `run_and_report` takes it for the pass
+    // when no run holds it).
     let lock = if opts.report_only {
         None
     } else {

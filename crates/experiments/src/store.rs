@@ -112,7 +112,9 @@ pub const LOCK_FILE: &str = ".run.lock";
 /// (process id and host) for the message of a second run.
 ///
 /// Two runs into one directory would train the same cells twice over and interleave their
-/// checkpoint files; readers (`--report-only`, `archive status`, `archive save`) do not lock.
+/// checkpoint files; readers (`archive status`, `archive save`) do not lock, and a
+/// `--report-only` pass takes the lock only when no run holds it (see
+/// [`crate::runner::run_and_report`]).
 ///
 /// On a file system that cannot lock (some network file systems), no lock is held and
 /// [`DirLock::note`] says so: the lock is a safety net, and its absence does not stop a run.
@@ -132,6 +134,12 @@ impl DirLock {
     /// [`DirLock::acquire`] whose [`ExpError::Busy`] carries `hint` (what the refused user can
     /// do meanwhile; empty, or starting with `; `).
     pub fn acquire_with_hint(dir: &Path, hint: &'static str) -> Result<Self> {
+        Self::acquire_for(dir, hint, "")
+    }
+
+    /// [`DirLock::acquire_with_hint`] whose lock file also says what holds it (`purpose`,
+    /// e.g. a short-lived reader), for the message of a refused run; empty for a run.
+    pub fn acquire_for(dir: &Path, hint: &'static str, purpose: &str) -> Result<Self> {
         use std::io::{Read, Seek, Write};
         std::fs::create_dir_all(dir).map_err(|e| ExpError::io("create directory", dir, e))?;
         let path = dir.join(LOCK_FILE);
@@ -174,11 +182,14 @@ impl DirLock {
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
             .map(|h| h.trim().to_string())
             .unwrap_or_default();
-        let holder = if host.is_empty() {
+        let mut holder = if host.is_empty() {
             format!("process {}", std::process::id())
         } else {
             format!("process {} on {host}", std::process::id())
         };
+        if !purpose.is_empty() {
+            holder.push_str(&format!(", {purpose}"));
+        }
         // Informative only: the lock is the system's, not the file's content.
         let _ = file
             .set_len(0)
@@ -257,6 +268,11 @@ mod tests {
         drop(held);
         let again = DirLock::acquire(&run).unwrap();
         drop(again);
+        // a short-lived holder says what it is, for the refused run
+        let reader = DirLock::acquire_for(&run, "", "a --report-only pass").unwrap();
+        let msg = DirLock::acquire(&run).unwrap_err().to_string();
+        assert!(msg.contains(", a --report-only pass"), "{msg}");
+        drop(reader);
         // a file where the directory should be is an error, not a panic
         let file = dir.path().join("file");
         std::fs::write(&file, "x").unwrap();
