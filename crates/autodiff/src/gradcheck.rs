@@ -152,12 +152,11 @@ where
 
 /// Reduces `out` to the scalar `Σ out ⊙ R`, where `R` is a random matrix of `out`'s shape drawn
 /// from `seed` (entries of magnitude 0.5–1.5 with random signs, so no element is ignored). The
-/// same seed and shape always give the same `R`. A `1 × 1` output is returned unchanged.
+/// same seed and shape always give the same `R`. A `1 × 1` output is projected too, so that
+/// the upstream gradient its op receives is not exactly 1 (a backward pass that ignored its
+/// upstream gradient — e.g. of `sum` or `mean` — would pass with 1).
 pub fn project_to_scalar<T: Scalar>(tape: &mut Tape<T>, out: Var, seed: u64) -> Var {
     let (r, c) = tape.shape(out);
-    if r == 1 && c == 1 {
-        return out;
-    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut p = Mat::<T>::zeros(r, c);
     for j in 0..c {

@@ -912,7 +912,7 @@ impl<T: Scalar> Tape<T> {
         self.reduce(a, Reduce::All)
     }
 
-    /// Mean of all elements (`1 × 1`).
+    /// Mean of all elements (`1 × 1`; 0 for an empty matrix, where PyTorch gives NaN).
     pub fn mean(&mut self, a: Var) -> Var {
         self.reduce(a, Reduce::MeanAll)
     }
@@ -922,7 +922,7 @@ impl<T: Scalar> Tape<T> {
         self.reduce(a, Reduce::Features)
     }
 
-    /// Mean over the feature axis (`1 × cols`).
+    /// Mean over the feature axis (`1 × cols`; 0 where there are no rows).
     pub fn mean_features(&mut self, a: Var) -> Var {
         self.reduce(a, Reduce::MeanFeatures)
     }
@@ -932,7 +932,8 @@ impl<T: Scalar> Tape<T> {
         self.reduce(a, Reduce::Items)
     }
 
-    /// Mean over the items (`rows × 1`), e.g. BatchNorm's batch mean.
+    /// Mean over the items (`rows × 1`), e.g. BatchNorm's batch mean (0 where there are no
+    /// columns).
     pub fn mean_items(&mut self, a: Var) -> Var {
         self.reduce(a, Reduce::MeanItems)
     }

@@ -9,7 +9,7 @@ use smg_baselines::{
     FlatInput, LinearConfig, LinearModel, LstmConfig, LstmModel, LstmVariant, MlpConfig, MlpModel,
     ModelDims,
 };
-use smg_data::{ForecastInput, ForwardModel, Units, WindowSpec};
+use smg_data::{ForecastInput, ForwardModel, StateShape, StateTensor, Units, WindowSpec};
 
 const HAND: ModelDims = ModelDims {
     nodes: 12,
@@ -352,6 +352,52 @@ fn non_finite_inputs_huge_horizons_and_wrapping_shapes_are_errors() {
     let e = wrapping.validate().unwrap_err().to_string();
     assert!(e.contains("overflowing"), "{e}");
     assert!(smg_data::HoldLast.predict(&wrapping).is_err());
+    // 2^62 predicted values of 4 bytes wrapped the memory check to 0 MiB (and passed; the
+    // prediction's allocation then aborted): refused. So is an encoder block whose shape
+    // product wraps to its empty buffer's length.
+    let mut tiny = long.clone();
+    tiny.context.state = StateTensor::new(
+        StateShape {
+            batch: 1,
+            frames: 1,
+            nodes: 1,
+            dims: 1,
+        },
+        vec![0.5],
+    )
+    .unwrap();
+    tiny.context.actions.shape.batch = 1;
+    tiny.context.actions.shape.frames = 1;
+    tiny.step_actions.shape.batch = 1;
+    tiny.step_actions.shape.frames = 1 << 62;
+    tiny.mask = vec![true];
+    tiny.encoder = None;
+    tiny.edges = None;
+    let e = tiny.validate().unwrap_err().to_string();
+    assert!(e.contains("step_actions") && e.contains("MiB"), "{e}");
+    assert!(smg_data::HoldLast.predict(&tiny).is_err());
+    let mut enc = tiny.clone();
+    enc.step_actions.shape.frames = 1;
+    enc.validate().unwrap();
+    let mut block = enc.context.clone();
+    block.state.shape.frames = 1 << 62;
+    block.state.shape.dims = 4;
+    block.state.data.clear();
+    block.actions.shape.frames = 1 << 62;
+    enc.encoder = Some(block);
+    let e = enc.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("encoder.state") && e.contains("overflowing"),
+        "{e}"
+    );
+    // A tensor whose shape product wraps is not built around a short buffer.
+    let wraps = StateShape {
+        batch: 1 << 32,
+        frames: 1 << 32,
+        nodes: 1,
+        dims: 1,
+    };
+    assert!(StateTensor::new(wraps, Vec::new()).is_err());
 }
 
 /// A model of no node or no state dimension was built with no parameters.

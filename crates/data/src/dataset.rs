@@ -513,16 +513,25 @@ impl Dataset {
         &self.state[s * k..(s + 1) * k]
     }
     /// Actions of sample `s`, `[T, F]` (empty if F = 0).
+    ///
+    /// # Panics
+    /// If `s` is not a sample index (`s >= samples`).
     pub fn sample_actions(&self, s: usize) -> &[f32] {
         let k = self.dims.actions_per_sample();
         &self.actions[s * k..(s + 1) * k]
     }
     /// Edges of sample `s`, `[N, N]`, if known.
+    ///
+    /// # Panics
+    /// If `s` is not a sample index (`s >= samples`).
     pub fn sample_edges(&self, s: usize) -> Option<&[u8]> {
         let k = self.dims.nodes * self.dims.nodes;
         self.edges.as_ref().map(|e| &e[s * k..(s + 1) * k])
     }
     /// Mask of sample `s`, `[N]`.
+    ///
+    /// # Panics
+    /// If `s` is not a sample index (`s >= samples`).
     pub fn sample_mask(&self, s: usize) -> &[bool] {
         let n = self.dims.nodes;
         &self.mask[s * n..(s + 1) * n]
@@ -558,10 +567,26 @@ impl Dataset {
     }
 
     /// Attaches (or removes) normalisation statistics. They must match the quantities and the
-    /// presence of actions.
+    /// presence of actions. A data set in normalised units keeps the statistics its values
+    /// were normalised with: other ones are refused (they would reinterpret the values, and
+    /// [`Dataset::to_original`] would map them back with the wrong ranges) — convert it to
+    /// original units first.
+    ///
+    /// # Errors
+    /// [`DataError::NormalisationMismatch`] as above, or for statistics of other quantities.
     pub fn set_normalisation(&mut self, normalisation: Option<Normalisation>) -> Result<()> {
         if let Some(n) = &normalisation {
             n.check_matches(&self.quantities, self.dims.action_dims)?;
+        }
+        if self.units == Units::Normalised
+            && let (Some(old), Some(new)) = (&self.normalisation, &normalisation)
+            && old != new
+        {
+            return Err(DataError::NormalisationMismatch {
+                reason: "the data set is in normalised units with other statistics: convert it \
+                         to original units (to_original) before attaching new ones"
+                    .into(),
+            });
         }
         if normalisation.is_none() && self.units == Units::Normalised {
             return Err(DataError::NormalisationMismatch {
@@ -585,12 +610,18 @@ impl Dataset {
     }
 
     /// Number of directed edges (non-zero entries) of sample `s`, if edges are known.
+    ///
+    /// # Panics
+    /// If `s` is not a sample index (`s >= samples`).
     pub fn edge_count(&self, s: usize) -> Option<usize> {
         self.sample_edges(s)
             .map(|e| e.iter().filter(|&&v| v != 0).count())
     }
 
     /// Number of present nodes of sample `s`.
+    ///
+    /// # Panics
+    /// If `s` is not a sample index (`s >= samples`).
     pub fn present_nodes(&self, s: usize) -> usize {
         self.sample_mask(s).iter().filter(|&&m| m).count()
     }

@@ -103,12 +103,17 @@ pub struct StateTensor {
 }
 
 impl StateTensor {
-    /// A tensor; fails if `data.len() != shape.len()`.
+    /// A tensor; fails if `data.len()` is not the shape's number of values (or that
+    /// overflows).
     pub fn new(shape: StateShape, data: Vec<f32>) -> Result<Self, ModelError> {
-        if data.len() != shape.len() {
+        // (checked: a shape whose product wraps matched a short buffer)
+        if shape.checked_len() != Some(data.len()) {
             return Err(ModelError::Shape {
                 field: "state tensor",
-                expected: format!("{shape:?} = {} values", shape.len()),
+                expected: match shape.checked_len() {
+                    Some(n) => format!("{shape:?} = {n} values"),
+                    None => format!("{shape:?}, a shape whose number of values fits in 64 bits"),
+                },
                 found: format!("{} values", data.len()),
             });
         }
@@ -149,12 +154,17 @@ pub struct ActionTensor {
 }
 
 impl ActionTensor {
-    /// A tensor; fails if `data.len() != shape.len()`.
+    /// A tensor; fails if `data.len()` is not the shape's number of values (or that
+    /// overflows).
     pub fn new(shape: ActionShape, data: Vec<f32>) -> Result<Self, ModelError> {
-        if data.len() != shape.len() {
+        // (checked: a shape whose product wraps matched a short buffer)
+        if shape.checked_len() != Some(data.len()) {
             return Err(ModelError::Shape {
                 field: "action tensor",
-                expected: format!("{shape:?} = {} values", shape.len()),
+                expected: match shape.checked_len() {
+                    Some(n) => format!("{shape:?} = {n} values"),
+                    None => format!("{shape:?}, a shape whose number of values fits in 64 bits"),
+                },
                 found: format!("{} values", data.len()),
             });
         }
@@ -261,6 +271,18 @@ impl ForecastInput {
                 "prediction [B, H, N, Ds]",
                 self.prediction_shape().checked_len(),
             ),
+            (
+                "encoder.state",
+                self.encoder
+                    .as_ref()
+                    .map_or(Some(0), |e| e.state.shape.checked_len()),
+            ),
+            (
+                "encoder.actions",
+                self.encoder
+                    .as_ref()
+                    .map_or(Some(0), |e| e.actions.shape.checked_len()),
+            ),
         ];
         for (field, len) in shapes {
             if len.is_none() {
@@ -306,7 +328,8 @@ impl ForecastInput {
         // Without actions (F = 0) nothing backs the horizon with data: its prediction must
         // fit in memory before any model allocates it (2^36 steps aborted every model).
         let want = self.prediction_shape();
-        let need_mib = want.len() as u64 * 4 / (1 << 20);
+        // (saturating: 2^62 predicted values times 4 bytes wrapped to 0 MiB and passed)
+        let need_mib = (want.len() as u64).saturating_mul(4) / (1 << 20);
         if let Some(have) = crate::memory::total_mib()
             && need_mib > have
         {
@@ -418,14 +441,17 @@ impl ForecastInput {
     }
 
     /// Checks that `prediction` has the shape `[B, H, N, Ds]` and finite values at present nodes
-    /// (experiments call this on every model output).
+    /// (experiments call this on every model output), after [`ForecastInput::validate`]
+    /// (whose errors it returns).
     pub fn check_prediction(
         &self,
         model: &str,
         prediction: &StateTensor,
     ) -> Result<(), ModelError> {
+        // The input's own shapes first (its mask is indexed below).
+        self.validate()?;
         let want = self.prediction_shape();
-        if prediction.shape != want || prediction.data.len() != want.len() {
+        if prediction.shape != want || Some(prediction.data.len()) != want.checked_len() {
             return Err(ModelError::Shape {
                 field: "prediction",
                 expected: format!("{want:?}"),

@@ -80,6 +80,12 @@ pub struct Normalisation {
 impl Normalisation {
     /// Fits the ranges on a (training) data set in original units. Absent nodes are ignored;
     /// all frames of all samples count.
+    ///
+    /// # Errors
+    /// If the set is not in original units, or a quantity (all its dims and present nodes
+    /// together) or the actions take a single value throughout ([`DataError::DegenerateRange`]:
+    /// min = max leaves no range to map onto [−1, 1]; one constant coordinate inside a
+    /// quantity is fine).
     pub fn fit(train: &Dataset) -> Result<Self> {
         if train.units() != Units::Original {
             return Err(DataError::WrongUnits {
@@ -194,7 +200,9 @@ impl Normalisation {
     }
 
     /// Normalises a state buffer in place; its length must be a multiple of Ds and its last
-    /// axis the state dimension (any `[…, Ds]` layout).
+    /// axis the state dimension (any `[…, Ds]` layout). Every value is mapped, those of
+    /// absent nodes too (a 0 becomes whatever 0 maps to; [`Dataset::to_normalised`] keeps
+    /// absent nodes at 0).
     ///
     /// # Errors
     /// [`DataError::InvalidArgument`] (nothing changed) if the length is not a multiple of
@@ -405,6 +413,19 @@ mod tests {
             norm.to_normalised(),
             Err(DataError::WrongUnits { .. })
         ));
+        // Normalised values keep their statistics: other ones would reinterpret them (and
+        // to_original map them back with the wrong ranges). The same ones are fine.
+        let mut renorm = norm.clone();
+        let mut other = n.clone();
+        other.state[0].range.max = 23.0;
+        assert!(matches!(
+            renorm.set_normalisation(Some(other.clone())),
+            Err(DataError::NormalisationMismatch { .. })
+        ));
+        assert_eq!(renorm.normalisation(), Some(&n));
+        renorm.set_normalisation(Some(n.clone())).unwrap();
+        let mut original = back.clone();
+        original.set_normalisation(Some(other)).unwrap();
     }
 
     #[test]

@@ -318,6 +318,27 @@ pub fn import_npy(dir: &Path, split: &str, suffix: &str, opts: &NpyImport) -> Re
         loc.shape[2] as usize,
         loc.shape[3] as usize,
     );
+    // The shape before anything is allocated for it: a `loc` of shape (10^6, 0, 3, 10^6) holds
+    // no values, but its mask alone would be 10^12 booleans (an abort), and a zero axis would
+    // make the loops below run for nothing.
+    if t_n == 0 || d_n == 0 || n_n == 0 {
+        return Err(npy_err(
+            &paths.loc,
+            format!(
+                "shape {:?}: expected at least one frame (T), coordinate (D) and node (N)",
+                loc.shape
+            ),
+        ));
+    }
+    Dims {
+        samples: s_n,
+        frames: t_n,
+        nodes: n_n,
+        state_dims: d_n,
+        action_dims: 0,
+    }
+    .check_buffers()
+    .map_err(|e| npy_err(&paths.loc, format!("shape {:?}: {e}", loc.shape)))?;
     let vel = match opts.vel {
         VelMeaning::Ignore => None,
         _ => {
@@ -407,7 +428,22 @@ pub fn import_npy(dir: &Path, split: &str, suffix: &str, opts: &NpyImport) -> Re
                 }
                 if opts.vel == VelMeaning::Velocities {
                     for d in 0..dv {
-                        state.push(vel_at(s, t, d, n) as f32);
+                        let v = vel_at(s, t, d, n);
+                        if v != 0.0 && !mask[s * n_n + n] {
+                            // An absent node holds zeros (every model and metric relies on
+                            // it); keeping this value or dropping it silently would both be
+                            // wrong, so the file is named instead.
+                            return Err(npy_err(
+                                &paths.vel,
+                                format!(
+                                    "sample {s}, node {n}: its positions are 0 in every frame, so \
+                                     it is taken as absent, but its velocity at frame {t}, dim \
+                                     {d} is {v}; absent nodes must hold zeros (import without \
+                                     mask inference if the node is present)"
+                                ),
+                            ));
+                        }
+                        state.push(v as f32);
                     }
                 }
             }
@@ -696,6 +732,26 @@ mod tests {
         assert!(dir.path().join("loc_train_springs3.npy").exists());
         let back = import_npy(dir.path(), "train", "_springs3", &NpyImport::default()).unwrap();
         assert_eq!(back, ds);
+        // A node whose positions are all 0 is taken as absent; non-zero velocities there are
+        // refused naming the file and the place (they reached the models as an absent node's
+        // values before).
+        let paths = NpyPaths::new(dir.path(), "train", "_springs3");
+        let mut loc = read_array(&paths.loc, false).unwrap();
+        let [_, t_n, d_n, n_n] =
+            [loc.shape[0], loc.shape[1], loc.shape[2], loc.shape[3]].map(|x| x as usize);
+        for t in 0..t_n {
+            for d in 0..d_n {
+                loc.data[((t_n + t) * d_n + d) * n_n + 2] = 0.0; // sample 1, node 2
+            }
+        }
+        let shape: [u64; 4] = [loc.shape[0], loc.shape[1], loc.shape[2], loc.shape[3]];
+        write_float(&paths.loc, shape, NpyFloat::F64, &loc.data).unwrap();
+        let e = import_npy(dir.path(), "train", "_springs3", &NpyImport::default()).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("vel_train_springs3.npy") && msg.contains("sample 1, node 2"),
+            "{msg}"
+        );
         // float32 files read back to the same f32 values.
         let dir32 = tempfile::tempdir().unwrap();
         let opts = NpyExport {
@@ -887,6 +943,24 @@ mod tests {
                 }
                 other => panic!("{shape}: {:?}", other.map(|a| a.shape)),
             }
+        }
+        // A `loc` with a zero axis holds no values whatever the others: refused on import
+        // before its mask (10^12 booleans here) or any loop over the empty axis.
+        let empty = raw_npy(&d("(1000000, 0, 3, 1000000)"), &[]);
+        fs::write(dir.path().join("loc_train.npy"), empty).unwrap();
+        let opts = NpyImport {
+            vel: VelMeaning::Ignore,
+            ..NpyImport::default()
+        };
+        match import_npy(dir.path(), "train", "", &opts) {
+            Err(e @ DataError::Npy { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains("loc_train.npy") && msg.contains("at least one frame"),
+                    "{msg}"
+                );
+            }
+            other => panic!("{:?}", other.map(|d| d.dims())),
         }
         // A large but representable shape the data does not fill: the length check reports it.
         let path = dir.path().join("short.npy");

@@ -52,7 +52,8 @@ pub struct WindowSpec {
     pub first_start: usize,
     /// Distance between window starts; 0 = one window per sample (at `first_start`).
     pub stride: usize,
-    /// At most this many windows per sample (`None` = as many as fit).
+    /// At most this many windows per sample (`None` = as many as fit): the first ones, from
+    /// `first_start` on in steps of `stride` (not spread over the sample). At least 1.
     pub max_per_sample: Option<usize>,
     /// Frames given to graph-inferring models as [`ForecastInput::encoder`] (absolute frames of
     /// the sample, the same for every window of it); `None` = no separate encoder window.
@@ -96,6 +97,12 @@ impl WindowSpec {
                     self.context,
                     self.horizon
                 ),
+            });
+        }
+        if self.max_per_sample == Some(0) {
+            // (it gave no windows at all, silently)
+            return Err(DataError::InvalidWindow {
+                reason: "max_per_sample must be at least 1 (or none for every window)".into(),
             });
         }
         if let Some(e) = self.encoder
@@ -508,6 +515,14 @@ mod tests {
             ..WindowSpec::new(1, 1)
         };
         assert_eq!(capped.starts(10).unwrap(), vec![0, 1]);
+        let none = WindowSpec {
+            max_per_sample: Some(0),
+            ..capped
+        };
+        assert!(matches!(
+            none.starts(10),
+            Err(DataError::InvalidWindow { reason }) if reason.contains("max_per_sample")
+        ));
     }
 
     /// Sizes near `usize::MAX` (from a config file or the command line) are errors or stop
