@@ -1107,6 +1107,7 @@ mod tests {
             stopped: false,
             best: Vec::new(),
             seconds: 0.0,
+            settings: None,
         };
         let save = |t: smg_nn::TrainState| {
             let ck = smg_nn::Checkpoint {

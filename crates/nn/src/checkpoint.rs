@@ -6,7 +6,7 @@
 //! | bytes | content |
 //! |---|---|
 //! | 8 | magic `SMGCKPT\0` |
-//! | 4 | format version ([`FORMAT_VERSION`]; version 1, without [`TrainState::seconds`], still reads) |
+//! | 4 | format version ([`FORMAT_VERSION`]; versions 1 and 2, without [`TrainState::seconds`] and [`TrainState::settings`], still read) |
 //! | 8 | architecture hash (model configuration + parameter layout) |
 //! | 8 | payload length in bytes |
 //! | 8 | FNV-1a 64 checksum of the payload |
@@ -19,14 +19,16 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::NnError;
-use crate::optim::Optimizer;
+use crate::optim::{Optimizer, StepLr};
 use crate::store::{Kind, ParamStore};
+use crate::train::{OptimizerConfig, TrainConfig};
 
 /// Magic string at the start of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"SMGCKPT\0";
-/// Current checkpoint format version. Version 2 added [`TrainState::seconds`]; version-1 files
-/// still load (their completed epochs count 0 s).
-pub const FORMAT_VERSION: u32 = 2;
+/// Current checkpoint format version. Version 2 added [`TrainState::seconds`], version 3
+/// [`TrainState::settings`]; older files still load (a version-1 file's completed epochs count
+/// 0 s, and the settings of either are not known, so not checked, when it is resumed).
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest format version [`Checkpoint::from_bytes`] still reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
 const HEADER_LEN: usize = 8 + 4 + 8 + 8 + 8;
@@ -194,6 +196,109 @@ pub struct TrainState {
     /// process that ran them: a resumed training keeps counting. 0 for the epochs of a
     /// version-1 checkpoint, which did not record it.
     pub seconds: f64,
+    /// The settings the training ran with, which a resumed training must share (`None` in a
+    /// checkpoint of format 1 or 2, which did not record them).
+    pub settings: Option<ResumeSettings>,
+}
+
+/// The training settings a resumed training must share with the one that wrote its
+/// checkpoint ([`crate::train`] refuses others with [`NnError::ResumeMismatch`]). With any of
+/// them changed, the resumed epochs would continue another training from this one's state —
+/// Adam's moments, the epoch count of the learning-rate schedule, the shuffling stream, the
+/// best model so far — and the result would be reproducible by neither. The epoch budget,
+/// the patience, the progress bar and `max_epochs_this_run` are not among them: they may
+/// change between runs (to train for longer, say).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ResumeSettings {
+    /// [`TrainConfig::batch_size`].
+    pub batch_size: usize,
+    /// [`TrainConfig::seed`].
+    pub seed: u64,
+    /// [`TrainConfig::optimizer`].
+    pub optimizer: OptimizerConfig,
+    /// [`TrainConfig::step_lr`].
+    pub step_lr: Option<StepLr>,
+    /// [`TrainConfig::clip_norm`].
+    pub clip_norm: Option<f64>,
+    /// Batch shards ([`crate::train_sharded`]; 1 for [`crate::train`]).
+    pub shards: usize,
+    /// Training examples of the task ([`crate::Task::num_train`]): another count is another
+    /// data set (the validation set and the examples' contents are not seen by the loop).
+    pub train_examples: usize,
+}
+
+impl ResumeSettings {
+    /// The settings of a training with `cfg`, `shards` batch shards and `train_examples`
+    /// training examples.
+    pub fn of(cfg: &TrainConfig, shards: usize, train_examples: usize) -> Self {
+        Self {
+            batch_size: cfg.batch_size,
+            seed: cfg.seed,
+            optimizer: cfg.optimizer,
+            step_lr: cfg.step_lr,
+            clip_norm: cfg.clip_norm,
+            shards,
+            train_examples,
+        }
+    }
+
+    /// The first setting in which `self` and `other` differ: its name, `self`'s value and
+    /// `other`'s (`None` if they agree). Floating-point values compare by their bits.
+    pub fn first_difference(&self, other: &Self) -> Option<(&'static str, String, String)> {
+        let bits = |o: &OptimizerConfig| match *o {
+            OptimizerConfig::Adam { lr, weight_decay } => (0, lr.to_bits(), weight_decay.to_bits()),
+            OptimizerConfig::Sgd { lr } => (1, lr.to_bits(), 0),
+        };
+        let lr_bits = |s: &Option<StepLr>| s.map(|s| (s.step_size, s.gamma.to_bits()));
+        let fields: [(&'static str, bool, String, String); 7] = [
+            (
+                "batch_size",
+                self.batch_size == other.batch_size,
+                self.batch_size.to_string(),
+                other.batch_size.to_string(),
+            ),
+            (
+                "seed",
+                self.seed == other.seed,
+                self.seed.to_string(),
+                other.seed.to_string(),
+            ),
+            (
+                "optimizer",
+                bits(&self.optimizer) == bits(&other.optimizer),
+                format!("{:?}", self.optimizer),
+                format!("{:?}", other.optimizer),
+            ),
+            (
+                "step_lr",
+                lr_bits(&self.step_lr) == lr_bits(&other.step_lr),
+                format!("{:?}", self.step_lr),
+                format!("{:?}", other.step_lr),
+            ),
+            (
+                "clip_norm",
+                self.clip_norm.map(f64::to_bits) == other.clip_norm.map(f64::to_bits),
+                format!("{:?}", self.clip_norm),
+                format!("{:?}", other.clip_norm),
+            ),
+            (
+                "shards",
+                self.shards == other.shards,
+                self.shards.to_string(),
+                other.shards.to_string(),
+            ),
+            (
+                "train_examples",
+                self.train_examples == other.train_examples,
+                self.train_examples.to_string(),
+                other.train_examples.to_string(),
+            ),
+        ];
+        fields
+            .into_iter()
+            .find(|(_, same, _, _)| !same)
+            .map(|(name, _, a, b)| (name, a, b))
+    }
 }
 
 impl TrainState {
@@ -255,6 +360,51 @@ impl TrainState {
     }
 }
 
+/// [`TrainState`] as format version 2 encoded it (no `settings`).
+#[derive(Deserialize)]
+struct TrainStateV2 {
+    epochs_done: usize,
+    train_losses: Vec<f64>,
+    valid_losses: Vec<f64>,
+    best_valid: f64,
+    best_epoch: Option<usize>,
+    bad_epochs: usize,
+    stopped: bool,
+    best: Vec<NamedTensor>,
+    seconds: f64,
+}
+
+/// [`Checkpoint`] as format version 2 encoded it.
+#[derive(Deserialize)]
+struct CheckpointV2 {
+    epoch: usize,
+    tensors: Vec<NamedTensor>,
+    optimizer: Option<Optimizer>,
+    train: Option<TrainStateV2>,
+}
+
+impl From<CheckpointV2> for Checkpoint {
+    fn from(c: CheckpointV2) -> Self {
+        Checkpoint {
+            epoch: c.epoch,
+            tensors: c.tensors,
+            optimizer: c.optimizer,
+            train: c.train.map(|t| TrainState {
+                epochs_done: t.epochs_done,
+                train_losses: t.train_losses,
+                valid_losses: t.valid_losses,
+                best_valid: t.best_valid,
+                best_epoch: t.best_epoch,
+                bad_epochs: t.bad_epochs,
+                stopped: t.stopped,
+                best: t.best,
+                seconds: t.seconds,
+                settings: None,
+            }),
+        }
+    }
+}
+
 /// [`TrainState`] as format version 1 encoded it (no `seconds`).
 #[derive(Deserialize)]
 struct TrainStateV1 {
@@ -293,6 +443,7 @@ impl From<CheckpointV1> for Checkpoint {
                 stopped: t.stopped,
                 best: t.best,
                 seconds: 0.0,
+                settings: None,
             }),
         }
     }
@@ -484,11 +635,16 @@ impl Checkpoint {
             path: p(),
             message: e.to_string(),
         };
-        let (ckpt, used): (Checkpoint, usize) = if version == 1 {
-            let (v1, used): (CheckpointV1, usize) = decode_bounded(payload).map_err(codec)?;
-            (v1.into(), used)
-        } else {
-            decode_bounded(payload).map_err(codec)?
+        let (ckpt, used): (Checkpoint, usize) = match version {
+            1 => {
+                let (v1, used): (CheckpointV1, usize) = decode_bounded(payload).map_err(codec)?;
+                (v1.into(), used)
+            }
+            2 => {
+                let (v2, used): (CheckpointV2, usize) = decode_bounded(payload).map_err(codec)?;
+                (v2.into(), used)
+            }
+            _ => decode_bounded(payload).map_err(codec)?,
         };
         if used != payload.len() {
             return Err(NnError::Codec {
@@ -564,6 +720,7 @@ mod tests {
             stopped: false,
             best: Vec::new(),
             seconds: 12.5,
+            settings: None,
         };
         assert_eq!(ok.check(), Ok(()));
         let none = TrainState {
@@ -673,6 +830,96 @@ mod tests {
             Checkpoint::from_bytes(&ck.to_bytes(1, path).unwrap(), 1, path).unwrap(),
             ck
         );
+    }
+
+    #[test]
+    fn resume_settings_name_their_first_difference() {
+        let cfg = TrainConfig {
+            step_lr: Some(StepLr {
+                step_size: 3,
+                gamma: 0.5,
+            }),
+            clip_norm: Some(1.0),
+            ..TrainConfig::default()
+        };
+        let a = ResumeSettings::of(&cfg, 2, 100);
+        assert_eq!(a.first_difference(&a.clone()), None);
+        let cases: [(ResumeSettings, &str); 8] = [
+            (
+                ResumeSettings {
+                    batch_size: 16,
+                    ..a.clone()
+                },
+                "batch_size",
+            ),
+            (
+                ResumeSettings {
+                    seed: 1,
+                    ..a.clone()
+                },
+                "seed",
+            ),
+            (
+                ResumeSettings {
+                    optimizer: OptimizerConfig::Sgd { lr: 5e-4 },
+                    ..a.clone()
+                },
+                "optimizer",
+            ),
+            (
+                ResumeSettings {
+                    optimizer: OptimizerConfig::Adam {
+                        lr: 5e-4,
+                        weight_decay: 1e-6,
+                    },
+                    ..a.clone()
+                },
+                "optimizer",
+            ),
+            (
+                ResumeSettings {
+                    step_lr: Some(StepLr {
+                        step_size: 3,
+                        gamma: 0.25,
+                    }),
+                    ..a.clone()
+                },
+                "step_lr",
+            ),
+            (
+                ResumeSettings {
+                    clip_norm: None,
+                    ..a.clone()
+                },
+                "clip_norm",
+            ),
+            (
+                ResumeSettings {
+                    shards: 1,
+                    ..a.clone()
+                },
+                "shards",
+            ),
+            (
+                ResumeSettings {
+                    train_examples: 99,
+                    ..a.clone()
+                },
+                "train_examples",
+            ),
+        ];
+        for (b, field) in cases {
+            let (f, was, now) = a.first_difference(&b).unwrap();
+            assert_eq!(f, field);
+            assert_ne!(was, now, "{field}: the values are shown");
+        }
+        // The first one in the listed order.
+        let both = ResumeSettings {
+            seed: 5,
+            shards: 1,
+            ..a.clone()
+        };
+        assert_eq!(a.first_difference(&both).unwrap().0, "seed");
     }
 
     #[test]

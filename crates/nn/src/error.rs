@@ -89,6 +89,24 @@ pub enum NnError {
         /// What it holds and what was expected.
         message: String,
     },
+    /// A checkpoint was resumed with other training settings than those it was written with
+    /// (see [`crate::ResumeSettings`]): continuing its state under them would give a training
+    /// that neither setting reproduces. Use another checkpoint path, or the same settings.
+    #[error(
+        "{path}: the checkpoint was written by a training with {field} = {checkpoint}, not {now}: \
+         resuming it with other settings would continue another training (use the same settings, \
+         or another checkpoint path to start afresh)"
+    )]
+    ResumeMismatch {
+        /// The checkpoint.
+        path: PathBuf,
+        /// The setting that differs.
+        field: &'static str,
+        /// Its value in the checkpoint.
+        checkpoint: String,
+        /// Its value now.
+        now: String,
+    },
     /// A model would hold more scalars than [`MAX_STORE_ELEMENTS`](crate::MAX_STORE_ELEMENTS)
     /// (a mistyped width, a hand-edited model file): refused before anything is allocated.
     #[error(

@@ -57,7 +57,9 @@ mod session;
 mod store;
 mod train;
 
-pub use checkpoint::{Checkpoint, NamedTensor, TrainState, architecture_hash, write_atomic};
+pub use checkpoint::{
+    Checkpoint, NamedTensor, ResumeSettings, TrainState, architecture_hash, write_atomic,
+};
 pub use error::NnError;
 pub use gradcheck::gradcheck_params;
 pub use init::Init;

@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use smg_autodiff::{Gradients, Var};
 
-use crate::checkpoint::{self, Checkpoint, TrainState};
+use crate::checkpoint::{self, Checkpoint, ResumeSettings, TrainState};
 use crate::error::NnError;
 use crate::optim::{Adam, Optimizer, Sgd, StepLr, clip_grad_norm};
 use crate::session::{Mode, Session};
@@ -115,7 +115,10 @@ pub struct TrainConfig {
     pub step_lr: Option<StepLr>,
     /// Global gradient-norm clipping.
     pub clip_norm: Option<f64>,
-    /// Checkpoint file written after every epoch; training resumes from it if it exists.
+    /// Checkpoint file written after every epoch; training resumes from it if it exists, with
+    /// the same [`ResumeSettings`] (batch size, seed, optimiser, schedule, clipping, shards
+    /// and number of training examples; others are [`NnError::ResumeMismatch`]). The epoch
+    /// budget and the patience may change between runs.
     pub checkpoint: Option<PathBuf>,
     /// Stop after this many epochs of *this call* (to interrupt deliberately; `None`: run to
     /// the end). Resuming later continues exactly where it stopped.
@@ -296,7 +299,11 @@ fn scalar_loss(s: &Session<f32>, loss: smg_autodiff::Var) -> Result<f64, NnError
 /// `patience` epochs without improvement. With a checkpoint path, the full state (parameters,
 /// running statistics, optimiser, history, best model) is written atomically after every epoch,
 /// and an existing checkpoint is resumed: the result is bit-identical to an uninterrupted run.
-/// `arch_hash` (see [`checkpoint::architecture_hash`]) guards against resuming another model.
+/// `arch_hash` (see [`checkpoint::architecture_hash`]) guards against resuming another model,
+/// and the checkpoint's [`ResumeSettings`] against resuming it with other training settings
+/// ([`NnError::ResumeMismatch`], `store` untouched; a checkpoint of format 1 or 2 did not
+/// record them and resumes unchecked). The data itself is not fingerprinted: resuming on
+/// other examples of the same count is the caller's to prevent.
 ///
 /// A NaN or infinite training loss stops training with [`NnError::NonFiniteLoss`], and a
 /// finite loss with NaN or infinite gradients with [`NnError::NonFiniteGradient`]; either way
@@ -308,7 +315,14 @@ pub fn train<M: Task>(
     cfg: &TrainConfig,
     arch_hash: u64,
 ) -> Result<TrainReport, NnError> {
-    run(task, store, cfg, arch_hash, &mut Sequential(Session::new()))
+    run(
+        task,
+        store,
+        cfg,
+        arch_hash,
+        1,
+        &mut Sequential(Session::new()),
+    )
 }
 
 /// [`train`] with every mini-batch split into `shards` contiguous parts whose losses and
@@ -352,7 +366,7 @@ pub fn train_sharded<M: Task + Sync>(
         sessions: (0..shards).map(|_| Session::new()).collect(),
         grads: (0..shards).map(|_| Gradients::new()).collect(),
     };
-    run(task, store, cfg, arch_hash, &mut st)
+    run(task, store, cfg, arch_hash, shards, &mut st)
 }
 
 /// Computes one mini-batch's loss value and gradients (and applies running-statistics
@@ -472,10 +486,12 @@ fn run<M: Task, S: Stepper<M>>(
     store: &mut ParamStore<f32>,
     cfg: &TrainConfig,
     arch_hash: u64,
+    shards: usize,
     stepper: &mut S,
 ) -> Result<TrainReport, NnError> {
     let n = task.num_train();
     validate(cfg, n)?;
+    let settings = ResumeSettings::of(cfg, shards, n);
     let base_lr = cfg.optimizer.lr();
     let mut opt = cfg.optimizer.build();
     let mut state = TrainState {
@@ -488,12 +504,24 @@ fn run<M: Task, S: Stepper<M>>(
         stopped: false,
         best: checkpoint::snapshot(store),
         seconds: 0.0,
+        settings: Some(settings.clone()),
     };
     let mut resumed_from = None;
     if let Some(path) = &cfg.checkpoint
         && path.exists()
     {
         let ck = Checkpoint::load(path, arch_hash)?;
+        // Before anything is restored into `store`.
+        if let Some(was) = ck.train.as_ref().and_then(|t| t.settings.as_ref())
+            && let Some((field, checkpoint, now)) = was.first_difference(&settings)
+        {
+            return Err(NnError::ResumeMismatch {
+                path: path.clone(),
+                field,
+                checkpoint,
+                now,
+            });
+        }
         checkpoint::restore(store, &ck.tensors, path)?;
         if let Some(o) = ck.optimizer {
             opt = o;
@@ -503,7 +531,12 @@ fn run<M: Task, S: Stepper<M>>(
             // fit, rather than after the remaining epochs.
             checkpoint::restore(&mut store.clone(), &t.best, path)?;
             resumed_from = Some(t.epochs_done);
-            state = t;
+            // A checkpoint of format 1 or 2 did not record its settings: from now on the
+            // current ones are.
+            state = TrainState {
+                settings: Some(settings),
+                ..t
+            };
         }
     }
 

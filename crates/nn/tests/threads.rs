@@ -118,3 +118,41 @@ fn same_seed_same_losses_with_one_and_two_threads() {
         one.0[0]
     );
 }
+
+/// A checkpoint of a sharded training resumed with another shard count would continue with
+/// other batch statistics: refused, naming the setting.
+#[test]
+fn resuming_with_another_shard_count_is_refused() {
+    let dir = tempfile::Builder::new()
+        .prefix("smg-nn-test-shards-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("ck.smgckpt");
+    let build = || {
+        let mut r = ChaCha8Rng::seed_from_u64(4);
+        let mut store = ParamStore::new();
+        let block = MlpBlock::new(&mut store, "b", 4, 8, 8, 0.0, &mut r).unwrap();
+        let head = Mlp::new(&mut store, "h", &[8, 2], Activation::Elu, false, &mut r).unwrap();
+        let x = Mat::from_fn(4, 32, |i, j| ((i * 31 + j * 17) % 23) as f32 / 23.0 - 0.5);
+        let y = Mat::from_fn(2, 32, |i, j| ((i + j) % 5) as f32 / 5.0);
+        (store, Fit { x, y, block, head })
+    };
+    let cfg = TrainConfig {
+        epochs: 3,
+        batch_size: 8,
+        checkpoint: Some(path.clone()),
+        max_epochs_this_run: Some(1),
+        ..TrainConfig::default()
+    };
+    let (mut store, task) = build();
+    train_sharded(&task, &mut store, &cfg, 0, 2).unwrap();
+    let (mut store, task) = build();
+    let e = train_sharded(&task, &mut store, &cfg, 0, 1).unwrap_err();
+    assert!(
+        matches!(e, NnError::ResumeMismatch { field: "shards", ref checkpoint, ref now, .. }
+            if checkpoint == "2" && now == "1"),
+        "{e}"
+    );
+    let rep = train_sharded(&task, &mut store, &cfg, 0, 2).unwrap();
+    assert_eq!(rep.resumed_from, Some(1));
+}

@@ -181,6 +181,12 @@ impl Regression {
         }
     }
 
+    /// The same task with `n` training examples.
+    fn with_examples(self, n: usize) -> Self {
+        let (x, y) = data(n, 1);
+        Self { x, y, ..self }
+    }
+
     fn loss(&self, s: &mut Session<f32>, p: &ParamStore<f32>, x: Var, y: Var) -> Var {
         let h = self.block.forward(s, p, x, None);
         let o = self.head.forward(s, p, h);
@@ -369,6 +375,135 @@ fn resume_equals_uninterrupted() {
     let again = train(&task3, &mut s3, &cfg, arch).unwrap();
     assert_eq!(again.epochs_done, 7);
     assert_eq!(tensors(&s3), tensors(&s1));
+}
+
+/// A checkpoint resumed with other training settings continued another training from its
+/// Adam moments and schedule, silently: refused, naming the setting, with the store untouched.
+/// The epoch budget may change; a checkpoint of format 2 (no settings recorded) resumes.
+#[test]
+fn resuming_with_other_settings_is_refused() {
+    let dir = tmpdir("resume-settings");
+    let path = dir.path().join("ck.smgckpt");
+    let mut store = ParamStore::new();
+    let task = Regression::new(&mut store, 5);
+    let arch = architecture_hash("regression-test", &store);
+    let mut cfg = config(7, Some(path.clone()));
+    cfg.max_epochs_this_run = Some(2);
+    train(&task, &mut store, &cfg, arch).unwrap();
+    let before = tensors(&store);
+    let on_disk = std::fs::read(&path).unwrap();
+    let refused = |changed: TrainConfig, field: &str| {
+        let mut s = ParamStore::new();
+        let t = Regression::new(&mut s, 5);
+        let start = tensors(&s);
+        let e = train(&t, &mut s, &changed, arch).unwrap_err();
+        match &e {
+            NnError::ResumeMismatch { field: f, .. } => assert_eq!(*f, field, "{e}"),
+            other => panic!("{field}: {other}"),
+        }
+        assert!(e.to_string().contains("ck.smgckpt"), "{e}");
+        assert_eq!(tensors(&s), start, "{field}: the store is untouched");
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            on_disk,
+            "{field}: the file too"
+        );
+    };
+    refused(
+        TrainConfig {
+            optimizer: OptimizerConfig::Adam {
+                lr: 1e-3,
+                weight_decay: 0.0,
+            },
+            ..cfg.clone()
+        },
+        "optimizer",
+    );
+    refused(
+        TrainConfig {
+            batch_size: 8,
+            ..cfg.clone()
+        },
+        "batch_size",
+    );
+    refused(
+        TrainConfig {
+            seed: 12,
+            ..cfg.clone()
+        },
+        "seed",
+    );
+    refused(
+        TrainConfig {
+            step_lr: None,
+            ..cfg.clone()
+        },
+        "step_lr",
+    );
+    refused(
+        TrainConfig {
+            clip_norm: Some(4.0),
+            ..cfg.clone()
+        },
+        "clip_norm",
+    );
+    // (the shard count: in tests/threads.rs, whose task can be shared by threads)
+    let mut fewer = ParamStore::new();
+    let fewer_task = Regression::new(&mut fewer, 5).with_examples(40);
+    let e = train(&fewer_task, &mut fewer, &cfg, arch).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            NnError::ResumeMismatch {
+                field: "train_examples",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // A longer budget and another patience are fine.
+    let longer = TrainConfig {
+        epochs: 9,
+        patience: Some(4),
+        max_epochs_this_run: Some(1),
+        ..cfg.clone()
+    };
+    let mut s = ParamStore::new();
+    let t = Regression::new(&mut s, 5);
+    let rep = train(&t, &mut s, &longer, arch).unwrap();
+    assert_eq!((rep.resumed_from, rep.epochs_done), (Some(2), 3));
+    assert_ne!(tensors(&s), before);
+    // The same file as format 2 wrote it (no settings): it resumes under any settings, and
+    // records the ones it resumed with.
+    let mut ck = smg_nn::Checkpoint::load(&path, arch).unwrap();
+    assert!(ck.train.as_ref().unwrap().settings.is_some());
+    ck.train.as_mut().unwrap().settings = None;
+    let v3 = ck.to_bytes(arch, &path).unwrap();
+    let payload = &v3[36..v3.len() - 1]; // `settings: None` is the payload's last byte
+    assert_eq!(v3[v3.len() - 1], 0);
+    let mut v2 = v3[..36].to_vec();
+    v2[8..12].copy_from_slice(&2u32.to_le_bytes());
+    v2[20..28].copy_from_slice(&(payload.len() as u64).to_le_bytes());
+    v2[28..36].copy_from_slice(&smg_nn::checkpoint::Fnv::hash(payload).to_le_bytes());
+    v2.extend_from_slice(payload);
+    std::fs::write(&path, &v2).unwrap();
+    let other_lr = TrainConfig {
+        optimizer: OptimizerConfig::Adam {
+            lr: 1e-3,
+            weight_decay: 0.0,
+        },
+        max_epochs_this_run: Some(1),
+        ..cfg.clone()
+    };
+    let mut s = ParamStore::new();
+    let t = Regression::new(&mut s, 5);
+    let rep = train(&t, &mut s, &other_lr, arch).unwrap();
+    assert_eq!(rep.resumed_from, Some(3)); // after the longer run's epoch
+    let now = smg_nn::Checkpoint::load(&path, arch).unwrap();
+    assert_eq!(
+        now.train.unwrap().settings,
+        Some(smg_nn::ResumeSettings::of(&other_lr, 1, t.num_train()))
+    );
 }
 
 /// A finite loss whose gradients are NaN: stepping them wrote NaN into the parameters and the
