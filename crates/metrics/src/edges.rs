@@ -46,17 +46,27 @@
 //! per sample, because the meaning of a learned type is a property of the model; choosing per
 //! sample would reward random graphs. All `K!` permutations are searched (for `K = 2`, the
 //! identity and the swap), for `K ≤` [`MAX_PERMUTATION_TYPES`].
+//!
+//! Because the permutation maximises accuracy, not F1, its F1 can be *below* the fixed-label
+//! F1 on a sparse graph: of the hand's 132 directed edges 16 exist, so a model that types all
+//! 16 and 84 of the 116 non-edges as 1 scores a fixed-label F1 of 0.28, but the swap is more
+//! accurate (84 correct labels against 48) and has F1 0. Report both.
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{MetricsError, Result, check_finite, check_len, check_min};
+use crate::error::{MetricsError, Result, check_finite, check_len, check_min, checked_len};
 
 /// Largest number of edge types for which the `K!` permutation search is run (8! = 40 320).
 pub const MAX_PERMUTATION_TYPES: usize = 8;
 
-/// Number of directed edges without self-loops, `N(N − 1)` (0 for `N ≤ 1`).
+/// Largest number of edge types `K` any edge metric accepts (a `K × K` confusion matrix is
+/// kept per sample; a mistyped `K` of 10^5 would ask for 80 GB each).
+pub const MAX_EDGE_TYPES: usize = 256;
+
+/// Number of directed edges without self-loops, `N(N − 1)` (0 for `N ≤ 1`; `usize::MAX` where
+/// the product overflows, which no shape check then accepts).
 pub fn num_edges(nodes: usize) -> usize {
-    nodes * nodes.saturating_sub(1)
+    nodes.saturating_mul(nodes.saturating_sub(1))
 }
 
 /// `(receiver i, sender j)` of edge `e` in NRI order, or `None` if `e ≥ N(N − 1)`.
@@ -106,16 +116,21 @@ pub fn matrix_to_edges<T: Copy>(matrix: &[T], batch: usize, nodes: usize) -> Res
 }
 
 /// Converts `[B, E]` edge values in NRI order back to `[B, N, N]`, writing `diagonal` on the
-/// diagonal.
+/// diagonal (`N ≥ 2`).
 pub fn edges_to_matrix<T: Copy>(
     edges: &[T],
     batch: usize,
     nodes: usize,
     diagonal: T,
 ) -> Result<Vec<T>> {
+    // At least 2 nodes: with 1 there are no edges, so any batch passed the length check (a
+    // matrix of `usize::MAX` samples overflowed its allocation). From 2 on the matrix has
+    // at most twice the values of `edges`.
+    check_min("nodes", nodes, 2)?;
     let e = num_edges(nodes);
     check_len("edges", edges.len(), &[("B", batch), ("E", e)])?;
-    let mut out = vec![diagonal; batch * nodes * nodes];
+    let len = checked_len("matrix", &[("B", batch), ("N", nodes), ("N", nodes)])?;
+    let mut out = vec![diagonal; len];
     for b in 0..batch {
         for (k, &v) in edges[b * e..(b + 1) * e].iter().enumerate() {
             let (i, j) = edge_endpoints(nodes, k).ok_or(MetricsError::ShapeOverflow {
@@ -224,11 +239,12 @@ impl<'a, P: Copy + Into<usize>, G: Copy + Into<usize>> EdgeView<'a, P, G> {
         self
     }
 
-    /// Checks dimensions, lengths and label ranges.
+    /// Checks dimensions (at least 1 sample, 2 nodes — a single node has no edge — and
+    /// 2..=[`MAX_EDGE_TYPES`] types), lengths and label ranges.
     pub fn validate(&self) -> Result<()> {
         check_min("batch", self.batch, 1)?;
-        check_min("nodes", self.nodes, 1)?;
-        check_min("num_types", self.num_types, 2)?;
+        check_min("nodes", self.nodes, 2)?;
+        check_types(self.num_types)?;
         let shape = [("B", self.batch), ("E", num_edges(self.nodes))];
         check_len("pred", self.pred.len(), &shape)?;
         check_len("truth", self.truth.len(), &shape)?;
@@ -268,6 +284,18 @@ impl<'a, P: Copy + Into<usize>, G: Copy + Into<usize>> EdgeView<'a, P, G> {
     }
 }
 
+/// `K` in `2..=MAX_EDGE_TYPES`.
+fn check_types(num_types: usize) -> Result<()> {
+    check_min("num_types", num_types, 2)?;
+    if num_types > MAX_EDGE_TYPES {
+        return Err(MetricsError::TooManyEdgeTypes {
+            num_types,
+            max: MAX_EDGE_TYPES,
+        });
+    }
+    Ok(())
+}
+
 fn check_labels<T: Copy + Into<usize>>(
     field: &'static str,
     labels: &[T],
@@ -294,17 +322,31 @@ pub struct Confusion {
 }
 
 impl Confusion {
-    /// An empty `K × K` matrix (no counts at all if `K²` overflows: nothing can then be
-    /// added, and [`EdgeMetrics::from_confusions`] refuses it).
+    /// An empty `K × K` matrix (no counts at all if `K` is above [`MAX_EDGE_TYPES`]: nothing
+    /// can then be added, and [`Confusion::validate`] and [`EdgeMetrics::from_confusions`]
+    /// refuse it).
     pub fn new(num_types: usize) -> Self {
+        let len = if num_types <= MAX_EDGE_TYPES {
+            num_types * num_types
+        } else {
+            0
+        };
         Self {
             num_types,
-            counts: vec![0; num_types.checked_mul(num_types).unwrap_or(0)],
+            counts: vec![0; len],
         }
     }
 
-    /// Checks the invariant a deserialised or hand-built matrix may break: `K²` counts.
+    /// Checks the invariants a deserialised or hand-built matrix may break: `K` at most
+    /// [`MAX_EDGE_TYPES`], `K²` counts, and a total of at most `u64::MAX / 2` (so that every
+    /// count the scores add up, `2·TP` included, fits).
     pub fn validate(&self) -> Result<()> {
+        if self.num_types > MAX_EDGE_TYPES {
+            return Err(MetricsError::TooManyEdgeTypes {
+                num_types: self.num_types,
+                max: MAX_EDGE_TYPES,
+            });
+        }
         let want = self.num_types.checked_mul(self.num_types);
         if want != Some(self.counts.len()) {
             return Err(MetricsError::LengthMismatch {
@@ -312,6 +354,19 @@ impl Confusion {
                 shape: format!("[K={0}, K={0}]", self.num_types),
                 expected: want.unwrap_or(usize::MAX),
                 found: self.counts.len(),
+            });
+        }
+        let total = self
+            .counts
+            .iter()
+            .try_fold(0u64, |acc, &c| acc.checked_add(c));
+        if total.is_none_or(|t| t > u64::MAX / 2) {
+            return Err(MetricsError::InvalidParameter {
+                name: "confusion counts",
+                reason: format!(
+                    "they add up to more than {} edges (u64::MAX / 2): not a real count",
+                    u64::MAX / 2
+                ),
             });
         }
         Ok(())
@@ -352,20 +407,27 @@ impl Confusion {
         }
         self.validate()?;
         other.validate()?;
-        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
-            *a += b;
+        let mut sum = self.clone();
+        for (a, b) in sum.counts.iter_mut().zip(&other.counts) {
+            *a = a.saturating_add(*b);
         }
+        // The sum must be a valid matrix too (nothing is changed if it is not).
+        sum.validate()?;
+        *self = sum;
         Ok(())
     }
 
-    /// Number of counted edges.
+    /// Number of counted edges (saturating: a matrix that [`Confusion::validate`] accepts
+    /// never reaches the limit).
     pub fn total(&self) -> u64 {
-        self.counts.iter().sum()
+        self.counts
+            .iter()
+            .fold(0u64, |acc, &c| acc.saturating_add(c))
     }
 
     /// Number of edges whose predicted type equals the true type.
     pub fn correct(&self) -> u64 {
-        (0..self.num_types).map(|t| self.get(t, t)).sum()
+        (0..self.num_types).fold(0u64, |acc, t| acc.saturating_add(self.get(t, t)))
     }
 
     /// The matrix after relabelling predictions: predicted `p` becomes `perm[p]`.
@@ -395,10 +457,11 @@ impl Confusion {
         for t in 0..k {
             for p in 0..k {
                 let c = self.get(t, p);
+                // (saturating: see `total`)
                 match (t != 0, p != 0) {
-                    (true, true) => tp += c,
-                    (true, false) => fn_ += c,
-                    (false, true) => fp += c,
+                    (true, true) => tp = c.saturating_add(tp),
+                    (true, false) => fn_ = c.saturating_add(fn_),
+                    (false, true) => fp = c.saturating_add(fp),
                     (false, false) => {}
                 }
             }
@@ -413,10 +476,13 @@ impl Confusion {
             tn,
             fn_,
             accuracy: ratio(correct, total),
-            presence_accuracy: ratio(tp + tn, total),
-            precision: ratio(tp, tp + fp),
-            recall: ratio(tp, tp + fn_),
-            f1: ratio(2 * tp, 2 * tp + fp + fn_),
+            presence_accuracy: ratio(tp.saturating_add(tn), total),
+            precision: ratio(tp, tp.saturating_add(fp)),
+            recall: ratio(tp, tp.saturating_add(fn_)),
+            f1: ratio(
+                tp.saturating_mul(2),
+                tp.saturating_mul(2).saturating_add(fp).saturating_add(fn_),
+            ),
         }
     }
 }
@@ -567,7 +633,7 @@ impl EdgeMetrics {
     /// [`EdgeView::confusions`] of every batch of a test set (the permutation is then chosen on
     /// the whole set, as it must be). Every matrix must have `num_types` types.
     pub fn from_confusions(per_sample: &[Confusion], num_types: usize) -> Result<Self> {
-        check_min("num_types", num_types, 2)?;
+        check_types(num_types)?;
         if let Some(c) = per_sample.iter().find(|c| c.num_types != num_types) {
             return Err(MetricsError::Mismatch {
                 what: "num_types",
@@ -928,6 +994,67 @@ mod tests {
             Err(MetricsError::TooManyEdgeTypes { .. })
         ));
         assert!(fixed_label_scores(&EdgeView::new(&z, &z, 1, 3, 9)).is_ok());
+        // A single node has no edge, so any batch passed the length check (a batch of
+        // usize::MAX then overflowed an allocation): refused. So is a K whose per-sample
+        // K × K matrices would not fit (10^5 asked for 80 GB each).
+        let none: [u8; 0] = [];
+        assert!(matches!(
+            EdgeMetrics::compute(&EdgeView::new(&none, &none, usize::MAX, 1, 2)),
+            Err(MetricsError::DimensionTooSmall {
+                name: "nodes",
+                min: 2,
+                found: 1
+            })
+        ));
+        assert!(matches!(
+            edges_to_matrix::<u8>(&[], usize::MAX, 1, 0),
+            Err(MetricsError::DimensionTooSmall { name: "nodes", .. })
+        ));
+        assert_eq!(num_edges(usize::MAX), usize::MAX);
+        assert!(matches!(
+            fixed_label_scores(&EdgeView::new(&z, &z, 1, 3, 100_000)),
+            Err(MetricsError::TooManyEdgeTypes {
+                num_types: 100_000,
+                max: MAX_EDGE_TYPES
+            })
+        ));
+        assert!(fixed_label_scores(&EdgeView::new(&z, &z, 1, 3, MAX_EDGE_TYPES)).is_ok());
+    }
+
+    /// Counts read from JSON near `u64::MAX` overflowed the merge, the total and `2·TP`
+    /// (a panic in debug, wrapped scores in release): refused, and the scores saturate.
+    #[test]
+    fn counts_near_the_u64_limit_are_refused() {
+        let big = Confusion {
+            num_types: 2,
+            counts: vec![0, 0, 0, u64::MAX],
+        };
+        assert!(matches!(
+            big.validate(),
+            Err(MetricsError::InvalidParameter {
+                name: "confusion counts",
+                ..
+            })
+        ));
+        assert!(EdgeMetrics::from_confusions(std::slice::from_ref(&big), 2).is_err());
+        assert_eq!(big.scores().f1, Some(1.0));
+        let half = Confusion {
+            num_types: 2,
+            counts: vec![0, 0, 0, u64::MAX / 4 + 1],
+        };
+        half.validate().unwrap();
+        let mut sum = half.clone();
+        sum.merge(&half).unwrap_err();
+        assert_eq!(sum, half, "a refused merge changes nothing");
+        let wide = Confusion {
+            num_types: MAX_EDGE_TYPES + 1,
+            counts: Vec::new(),
+        };
+        assert!(matches!(
+            wide.validate(),
+            Err(MetricsError::TooManyEdgeTypes { .. })
+        ));
+        assert!(Confusion::new(100_000).counts.is_empty());
     }
 
     #[test]

@@ -151,8 +151,22 @@ pub enum ErrorUnit {
 /// `MSE_dist` (squared error divided by a length) scales by `s`. This assumes one scalar range
 /// shared by all coordinates, as NRI and smg-data normalise.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawMmScale")]
 pub struct MmScale {
     mm_per_unit: f64,
+}
+
+/// [`MmScale`] as read, before [`MmScale::from_mm_per_unit`]'s check.
+#[derive(Deserialize)]
+struct RawMmScale {
+    mm_per_unit: f64,
+}
+
+impl TryFrom<RawMmScale> for MmScale {
+    type Error = MetricsError;
+    fn try_from(raw: RawMmScale) -> Result<Self> {
+        Self::from_mm_per_unit(raw.mm_per_unit)
+    }
 }
 
 impl MmScale {
@@ -168,12 +182,17 @@ impl MmScale {
         Self::from_mm_per_unit((max - min) / 2.0)
     }
 
-    /// Scale from an explicit factor `s` (mm per normalised unit). Fails unless finite and > 0.
+    /// Scale from an explicit factor `s` (mm per normalised unit). Fails unless `s > 0` and
+    /// `s²` (the factor of squared errors) is a finite normal number — 10^200 made every
+    /// squared error infinite (a zero error NaN), 10^−200 made every one 0.
     pub fn from_mm_per_unit(mm_per_unit: f64) -> Result<Self> {
-        if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
+        if !(mm_per_unit > 0.0 && (mm_per_unit * mm_per_unit).is_normal()) {
             return Err(MetricsError::InvalidParameter {
                 name: "mm_per_unit",
-                reason: format!("need a finite positive factor, found {mm_per_unit}"),
+                reason: format!(
+                    "need a positive factor whose square is a finite normal number, found \
+                     {mm_per_unit}"
+                ),
             });
         }
         Ok(Self { mm_per_unit })
@@ -719,6 +738,16 @@ mod tests {
         assert!(MmScale::from_min_max(1.0, 1.0).is_err());
         assert!(MmScale::from_min_max(f64::NAN, 1.0).is_err());
         assert!(MmScale::from_mm_per_unit(-2.0).is_err());
+        // A square that overflows or underflows turned every squared error into inf (a zero
+        // error into NaN) or 0.
+        assert!(MmScale::from_mm_per_unit(1e200).is_err());
+        assert!(MmScale::from_mm_per_unit(1e-200).is_err());
+        assert!(MmScale::from_mm_per_unit(1e150).is_ok());
+        // Read from JSON, the same check.
+        let json = serde_json::to_string(&scale).unwrap();
+        assert_eq!(serde_json::from_str::<MmScale>(&json).unwrap(), scale);
+        assert!(serde_json::from_str::<MmScale>(r#"{"mm_per_unit":1e200}"#).is_err());
+        assert!(serde_json::from_str::<MmScale>(r#"{"mm_per_unit":-1}"#).is_err());
     }
 
     /// `MSE_dist` over the position of a `[position, velocity]` state: the velocity's error and
