@@ -140,7 +140,8 @@ impl FingerGeometry {
         self.segments.iter().map(|s| s.elements).sum()
     }
 
-    /// Checks positivity of every dimension and that there is at least one element.
+    /// Checks positivity of every dimension, that there is at least one element (and not too
+    /// many), and that every sampled arc length is a node's.
     pub fn validate(&self) -> Result<()> {
         if self.segments.is_empty() {
             return Err(invalid("geometry.segments", "at least one segment", 0));
@@ -187,7 +188,32 @@ impl FingerGeometry {
                 self.cable_offset,
             ));
         }
+        // Each sampled point must be a node (checked here, with the rest, rather than when
+        // the first sample is simulated).
+        let arcs = self.node_arcs();
+        let tol = 1e-9 * self.length();
+        for (k, s) in self.sampled_arc.iter().enumerate() {
+            if !arcs.iter().any(|x| (x - s).abs() <= tol) {
+                return Err(invalid(
+                    &format!("geometry.sampled_arc[{k}]"),
+                    "the arc length of a node",
+                    s,
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// Arc lengths of the nodes from the clamp (mm), as [`FingerModel::new`] places them.
+    fn node_arcs(&self) -> Vec<f64> {
+        let mut arcs = vec![0.0];
+        let mut s0 = 0.0;
+        for seg in &self.segments {
+            let le = seg.length / seg.elements as f64;
+            arcs.extend((0..seg.elements).map(|k| s0 + le * (k + 1) as f64));
+            s0 += seg.length;
+        }
+        arcs
     }
 }
 

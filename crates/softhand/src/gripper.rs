@@ -170,7 +170,8 @@ impl PreparedFinger {
     ///
     /// Frame 0 is the gravity equilibrium. During the step from frame t to t+1, δ moves
     /// linearly from `commands[t−1]` to `commands[t]` over the internal steps (so the command of
-    /// frame t drives the step t → t+1 and δ stays continuous; `commands[−1] := commands[0]`).
+    /// frame t drives the step t → t+1 and δ stays continuous; `commands[−1] := 0`, the
+    /// equilibrium's, so a first command other than 0 is ramped to, not jumped to).
     pub fn simulate(&self, commands: &[f64], timing: Timing) -> Result<FingerTrajectory> {
         self.simulate_with(commands, timing, false)
     }
@@ -201,7 +202,10 @@ impl PreparedFinger {
         points.push(model.sampled_positions(&state));
         tension.push(0.0);
         for t in 0..timing.frames.saturating_sub(1) {
-            let from = if t == 0 { commands[0] } else { commands[t - 1] };
+            // From the equilibrium's δ = 0 (tension 0) at the first step: starting from
+            // commands[0] jumped to it within one internal step, which whips the finger
+            // (the suite's commands start at 0 after their ramp, so its data is unchanged).
+            let from = if t == 0 { 0.0 } else { commands[t - 1] };
             let to = commands[t];
             for k in 1..=timing.substeps {
                 let c = from + (to - from) * k as f64 / timing.substeps as f64;
@@ -281,10 +285,16 @@ impl HandSpec {
         }
         let finger = PreparedFinger::new(&self.geometry, self.params)?;
         let frames = self.timing.frames;
+        // Every finger first: the simulation checks the timing and the commands' lengths
+        // before anything of `frames` frames is allocated (a frame count of usize::MAX
+        // overflowed the allocation below instead of naming the short commands).
+        let trajectories = commands
+            .iter()
+            .map(|cmd| finger.simulate(cmd, self.timing))
+            .collect::<Result<Vec<_>>>()?;
         let mut positions = vec![Vec::with_capacity(3 * self.slots.len()); frames];
         let mut tension = vec![Vec::with_capacity(self.slots.len()); frames];
-        for (slot, cmd) in self.slots.iter().zip(commands) {
-            let tr = finger.simulate(cmd, self.timing)?;
+        for (slot, tr) in self.slots.iter().zip(trajectories) {
             for t in 0..frames {
                 for p in tr.points[t] {
                     positions[t].push(self.placement.world(*slot, p));

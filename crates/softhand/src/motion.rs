@@ -85,7 +85,9 @@ impl MotionFamily {
         }
     }
 
-    /// Normalised waveform `w(t) ∈ [−1, 1]` at frame t for the given per-finger parameters.
+    /// Normalised waveform `w(t) ∈ [−1, 1]` at frame t for the given per-finger parameters,
+    /// which must be finite with positive time scales (as [`MotionSpec::draw`] gives for a
+    /// valid spec); otherwise the value may be NaN.
     pub fn waveform(self, t: f64, p: &WaveParams, noise: f64) -> f64 {
         let [f1, f2, f3] = p.scales;
         let [p1, p2, p3] = p.phases;
@@ -198,7 +200,9 @@ impl MotionSpec {
     }
 
     /// The cable command δ(t) for frames 0..frames of one finger; draws the parameters (and the
-    /// per-frame noise of `tri+random`) from `rng`.
+    /// per-frame noise of `tri+random`) from `rng`. The spec must be valid
+    /// ([`MotionSpec::validate`]): a time scale of 0 or NaN gives NaN commands (which the
+    /// simulator then refuses).
     pub fn command<R: Rng + ?Sized>(
         &self,
         family: MotionFamily,

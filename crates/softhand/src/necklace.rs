@@ -16,9 +16,40 @@ pub const SLOTS: usize = 12;
 ///
 /// The canonical form is the rotation whose 12-bit occupancy mask (bit k = slot k) is smallest;
 /// `slots` lists its occupied slots in increasing order.
+///
+/// Read from JSON (`{"mask": m}`), the mask must be a canonical 12-bit one: a bit above slot
+/// 11 (0xF000 read as 4 fingers on no slot) or another rotation (unequal to its own
+/// canonical form) is an error naming the canonical mask.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "RawConfiguration")]
 pub struct Configuration {
     mask: u16,
+}
+
+/// [`Configuration`] as read, before its checks.
+#[derive(Deserialize)]
+struct RawConfiguration {
+    mask: u16,
+}
+
+impl TryFrom<RawConfiguration> for Configuration {
+    type Error = String;
+    fn try_from(raw: RawConfiguration) -> std::result::Result<Self, String> {
+        let m = raw.mask;
+        if m > 0x0fff {
+            return Err(format!(
+                "configuration mask {m:#06x} has bits above slot 11 (12 slots: at most 0x0fff)"
+            ));
+        }
+        let canonical = canonical_mask(m);
+        if canonical != m {
+            return Err(format!(
+                "configuration mask {m:#06x} is not in canonical form (the smallest rotation, \
+                 {canonical:#06x})"
+            ));
+        }
+        Ok(Self { mask: m })
+    }
 }
 
 /// Rotates a 12-bit mask by `r` slots.
@@ -103,6 +134,26 @@ pub fn necklace_counts() -> [usize; SLOTS + 1] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A configuration read from JSON keeps the invariants `from_slots` establishes: a mask
+    /// with bits above slot 11 (read as 4 fingers on no slot) or a non-canonical rotation
+    /// (unequal to itself rotated) is refused.
+    #[test]
+    fn deserialised_masks_must_be_canonical_12_bit_ones() {
+        let c = Configuration::from_slots(&[1, 4, 7]).unwrap();
+        let json = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<Configuration>(&json).unwrap(), c);
+        let e = serde_json::from_str::<Configuration>(r#"{"mask": 61440}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("above slot 11"), "{e}");
+        let rotated = rotate(c.mask(), 1);
+        assert_ne!(rotated, c.mask());
+        let e = serde_json::from_str::<Configuration>(&format!(r#"{{"mask": {rotated}}}"#))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("canonical"), "{e}");
+    }
 
     #[test]
     fn counts_match_thesis_eq_5_2() {

@@ -480,6 +480,45 @@ fn simulate_hand_sample(
     })
 }
 
+/// `f(0..n)` in parallel, in index order, or the error of the *lowest* failing index —
+/// whatever the thread count or scheduling (rayon's collection into a `Result` keeps the
+/// error found first in time). Indices above a known failure are skipped; those below still
+/// run, so the lowest failing one always does.
+fn first_error_by_index<T: Send>(
+    n: usize,
+    f: impl Fn(usize) -> Result<T> + Sync,
+) -> Result<Vec<T>> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let failed = AtomicUsize::new(usize::MAX);
+    let results: Vec<Option<Result<T>>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            if k > failed.load(Ordering::Relaxed) {
+                return None;
+            }
+            let r = f(k);
+            if r.is_err() {
+                failed.fetch_min(k, Ordering::Relaxed);
+            }
+            Some(r)
+        })
+        .collect();
+    let mut out = Vec::with_capacity(n);
+    for r in results {
+        match r {
+            Some(Ok(v)) => out.push(v),
+            Some(Err(e)) => return Err(e),
+            // (skipped above a failure, so an error comes first in index order)
+            None => {
+                return Err(SoftHandError::Data(
+                    "internal: a sample was skipped without an earlier failure".into(),
+                ));
+            }
+        }
+    }
+    Ok(out)
+}
+
 fn data_err(e: smg_data::DataError) -> SoftHandError {
     SoftHandError::Data(e.to_string())
 }
@@ -492,15 +531,29 @@ pub fn generate_set(
 ) -> Result<Dataset> {
     cfg.validate()?;
     let plans = plan(set);
+    // The whole set must fit before the first simulation starts (each sample is checked on
+    // its own as well).
+    Dims {
+        samples: plans.len(),
+        frames: cfg.timing.frames,
+        nodes: MAX_FINGERS * POINTS_PER_FINGER,
+        state_dims: 3,
+        action_dims: MAX_FINGERS,
+    }
+    .check_buffers()
+    .map_err(|e| {
+        invalid(
+            "suite.timing.frames",
+            &format!("a number of frames for which {set:?}'s data fit in memory"),
+            format!("{} ({e})", cfg.timing.frames),
+        )
+    })?;
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let outs: Vec<SampleOut> = plans
-        .par_iter()
-        .map(|p| {
-            let out = simulate_sample(cfg, set, p);
-            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-            out
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let outs = first_error_by_index(plans.len(), |k| {
+        let out = simulate_sample(cfg, set, &plans[k]);
+        progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+        out
+    })?;
     let ds = assemble(cfg, outs)?;
     let s = ds.samples();
     let n = MAX_FINGERS * POINTS_PER_FINGER;
@@ -683,29 +736,26 @@ impl HandRun {
             )
         })?;
         let done = std::sync::atomic::AtomicUsize::new(0);
-        let outs = (0..self.samples as u64)
-            .into_par_iter()
-            .map(|k| {
-                let out = simulate_hand_sample(
-                    &self.suite,
-                    material,
-                    &self.slots,
-                    family,
-                    k,
-                    width,
-                    &format!("sample {k}"),
-                );
-                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-                out
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let outs = first_error_by_index(self.samples, |k| {
+            let out = simulate_hand_sample(
+                &self.suite,
+                material,
+                &self.slots,
+                family,
+                k as u64,
+                width,
+                &format!("sample {k}"),
+            );
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            out
+        })?;
         assemble(&self.suite, outs)
     }
 }
 
-/// Generates only sample `index` of a set (a one-sample data set, bit-identical to that sample
-/// of [`generate_set`] except for Testset 1's noise and Testset 4's permutation, which depend
-/// on the position in the set and are applied here to position 0).
+/// Generates only sample `index` of a set: a one-sample data set, bit-identical to that sample
+/// of [`generate_set`] before Testset 1's noise and Testset 4's node permutation, which are
+/// not applied here (the clean, unpermuted sample, as the simulator gives it).
 pub fn generate_sample(cfg: &SuiteConfig, set: SetName, index: usize) -> Result<Dataset> {
     cfg.validate()?;
     let plans = plan(set);
@@ -748,8 +798,11 @@ pub fn write_suite(
         path: path.display().to_string(),
         message: e.to_string(),
     };
-    // A refused configuration writes nothing.
+    // A refused configuration writes nothing: neither one the checks refuse nor one whose
+    // simulation fails (every set is generated before the first file is written; the six
+    // sets of the thesis suite take about 21 MB).
     cfg.validate()?;
+    let sets = generate_suite(cfg, progress)?;
     std::fs::create_dir_all(dir).map_err(|e| io(dir, &e))?;
     let mut written = Vec::new();
     let cfg_path = dir.join("suite.json");
@@ -760,9 +813,7 @@ pub fn write_suite(
     })
     .map_err(data_err)?;
     written.push(cfg_path);
-    for &set in &ALL_SETS {
-        let total = set.samples();
-        let ds = generate_set(cfg, set, &|done| progress(set, done, total))?;
+    for (set, ds) in sets {
         let path = dir.join(format!("{}.smg", set.file_stem()));
         ds.save(&path).map_err(data_err)?;
         written.push(path);

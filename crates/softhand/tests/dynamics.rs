@@ -410,3 +410,41 @@ fn mesh_convergence() {
     println!("10 vs 40 elements: {e1:.3} mm, 20 vs 40: {e2:.3} mm");
     assert!(e1 < 0.5 && e2 < e1);
 }
+
+/// The first step starts from the equilibrium's δ = 0: a series that starts at `a` is
+/// ramped to it over the first step's internal steps (it jumped to `a` within one, whipping
+/// the finger) — so it is the series `[0, a, a, …]` one frame earlier, to the solver's
+/// tolerance (the extra step from the equilibrium at δ = 0 stays there).
+#[test]
+fn the_first_command_is_ramped_to_from_the_equilibrium() {
+    let finger =
+        PreparedFinger::new(&FingerGeometry::thesis(), thesis_params(500.0, 0.45)).unwrap();
+    let timing = Timing {
+        frames: 8,
+        substeps: 4,
+    };
+    let a = 12.0;
+    let direct = finger.simulate(&[a; 8], timing).unwrap();
+    let mut later = vec![a; 9];
+    later[0] = 0.0;
+    let shifted = finger
+        .simulate(
+            &later,
+            Timing {
+                frames: 9,
+                ..timing
+            },
+        )
+        .unwrap();
+    for t in 0..8 {
+        for k in 0..3 {
+            for d in 0..2 {
+                let (x, y) = (direct.points[t][k][d], shifted.points[t + 1][k][d]);
+                assert!((x - y).abs() < 1e-6, "frame {t}, point {k}: {x} vs {y}");
+            }
+        }
+    }
+    // The finger does bend (the comparison is not of two resting fingers).
+    let tip = |tr: &FingerTrajectory, t: usize| tr.points[t][0];
+    assert!((tip(&direct, 7)[1] - tip(&direct, 0)[1]).abs() > 1.0);
+}

@@ -275,10 +275,9 @@ fn a_failed_simulation_names_the_sample_and_the_physics() {
         let err = run.generate(&|_| ()).unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, SoftHandError::Simulation { .. }), "{msg}");
-        assert!(
-            msg.starts_with("sample 0: ") || msg.starts_with("sample 1: "),
-            "{msg}"
-        );
+        // The lowest failing sample, whatever the scheduling (either of the first two
+        // could be named before).
+        assert!(msg.starts_with("sample 0: "), "{msg}");
         assert!(msg.contains(stage) && msg.contains(value), "{json}: {msg}");
         assert!(msg.contains("suite.params.dt"), "{msg}");
     }
@@ -303,4 +302,41 @@ fn a_suite_configuration_names_the_refused_field() {
     assert!(e.contains("`suite.params.dt`"), "{e}");
     // refused before anything is written
     assert!(!dir.exists());
+    // A sampled point that is not a node is found by the checks, named from the suite's
+    // root (it was found when the first sample was simulated, without the prefix).
+    let mut cfg = SuiteConfig::default();
+    cfg.geometry.sampled_arc[0] = 64.0;
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("`suite.geometry.sampled_arc[0]`"), "{e}");
+    // A cable travel beyond the cable's length fails in the first sample's simulation: no
+    // file is written either (suite.json was, before the sets were generated).
+    let mut cfg = SuiteConfig::default();
+    cfg.motion.delta_max = 200.0;
+    cfg.validate().unwrap();
+    let e = write_suite(&cfg, &dir, Default::default(), &|_, _, _| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`suite.motion.delta_max`"), "{e}");
+    assert!(!dir.exists());
+}
+
+/// A hand whose frame count cannot be allocated: the short commands are named (the
+/// per-frame buffers were allocated first, and the allocation overflowed).
+#[test]
+fn a_hand_checks_its_commands_before_allocating_frames() {
+    let spec = HandSpec {
+        slots: vec![0, 6],
+        geometry: FingerGeometry::thesis(),
+        params: FingerParams::default(),
+        placement: Placement::default(),
+        timing: Timing {
+            frames: usize::MAX,
+            substeps: 4,
+        },
+    };
+    let e = spec
+        .simulate(&[vec![0.0; 5], vec![0.0; 5]])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("commands"), "{e}");
 }
