@@ -232,8 +232,8 @@ pub struct DatasetParts {
 /// A validated data set of trajectories. See the crate documentation for the data model.
 ///
 /// Invariants (checked by [`Dataset::from_parts`] and on load): buffer lengths match [`Dims`];
-/// `frames`, `nodes`, `state_dims` ≥ 1; all state and action values finite; edges have a zero
-/// diagonal and never touch an absent node; the attached normalisation (if any) matches the
+/// `frames`, `nodes`, `state_dims` ≥ 1; all state and action values finite; absent nodes
+/// hold 0 in every frame and dim; edges have a zero diagonal and never touch an absent node; the attached normalisation (if any) matches the
 /// quantities and actions.
 ///
 /// Serde (de)serialisation goes through the same checks: deserialising an invalid data set
@@ -441,6 +441,27 @@ impl Dataset {
                             });
                         }
                     }
+                }
+            }
+        }
+        // Absent nodes hold zeros (documented; a caller's or a file's non-zero values there
+        // reached the models as if the node were present).
+        if self.mask.iter().any(|&m| !m) {
+            let per_node = d.state_dims;
+            for (c, chunk) in self.state.chunks_exact(per_node).enumerate() {
+                let node = c % d.nodes;
+                let frame = (c / d.nodes) % d.frames;
+                let sample = c / (d.nodes * d.frames);
+                if !self.mask[sample * d.nodes + node]
+                    && let Some(dim) = chunk.iter().position(|&v| v != 0.0)
+                {
+                    return Err(DataError::AbsentNodeValue {
+                        sample,
+                        frame,
+                        node,
+                        dim,
+                        value: chunk[dim],
+                    });
                 }
             }
         }
@@ -967,9 +988,31 @@ mod tests {
             }) => {}
             other => panic!("{other:?}"),
         }
-        // Without edges to it, the absent node is fine.
+        // Without edges to it, and holding zeros, the absent node is fine.
         let mut p = small();
         p.mask = Some(vec![true, true, false, true, true, true]);
+        let at = |t: usize, d: usize| (t * 3 + 2) * 2 + d; // sample 0, node 2
+        for t in 0..3 {
+            for d in 0..2 {
+                p.state[at(t, d)] = 0.0;
+            }
+        }
+        Dataset::from_parts(p.clone()).unwrap();
+        // A non-zero value there is named (it reached the models as if the node were there).
+        p.state[at(1, 1)] = -0.5;
+        match Dataset::from_parts(p.clone()) {
+            Err(
+                e @ DataError::AbsentNodeValue {
+                    sample: 0,
+                    frame: 1,
+                    node: 2,
+                    dim: 1,
+                    ..
+                },
+            ) => assert!(e.to_string().contains("-0.5"), "{e}"),
+            other => panic!("{other:?}"),
+        }
+        p.state[at(1, 1)] = -0.0;
         Dataset::from_parts(p).unwrap();
     }
 

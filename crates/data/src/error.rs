@@ -55,6 +55,24 @@ pub enum DataError {
         /// The offending value.
         value: f32,
     },
+    /// A state value of an absent node (mask `false`) that is not 0: absent nodes hold zeros,
+    /// which models, metrics and normalisation rely on.
+    #[error(
+        "state value {value} at sample {sample}, frame {frame}, node {node}, dim {dim}: the node \
+         is absent (mask false), and absent nodes must hold 0 (mark it present, or zero it)"
+    )]
+    AbsentNodeValue {
+        /// Sample index.
+        sample: usize,
+        /// Frame index.
+        frame: usize,
+        /// Node index.
+        node: usize,
+        /// Feature dimension.
+        dim: usize,
+        /// The offending value.
+        value: f32,
+    },
     /// An edge from a node to itself.
     #[error(
         "edges[{sample}][{node}][{node}] = {value}: self-loops are not allowed (diagonal must be 0)"

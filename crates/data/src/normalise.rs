@@ -529,7 +529,8 @@ mod tests {
         };
         let mut ds = Dataset::from_parts(DatasetParts {
             dims,
-            state: vec![1.0, 100.0, 3.0, -100.0],
+            // (the absent node's 0 would set the minimum if it counted)
+            state: vec![1.0, 0.0, 3.0, 0.0],
             mask: Some(vec![true, false]),
             ..DatasetParts::default()
         })

@@ -1032,6 +1032,14 @@ fn training_refuses_samples_without_a_graph() {
                 }
             }
         }
+        // Absent nodes hold zeros.
+        let (frames, dims) = (parts.dims.frames, parts.dims.state_dims);
+        for t in 0..frames {
+            for node in present..n {
+                let at = ((frames + t) * n + node) * dims;
+                parts.state[at..at + dims].fill(0.0);
+            }
+        }
         parts.mask = Some(mask);
         let train = smg_data::Dataset::from_parts(parts).unwrap();
         let err = smg_gnn::fit(&train, &valid, &cfg).map(|_| ()).unwrap_err();
