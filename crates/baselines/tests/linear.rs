@@ -160,3 +160,60 @@ fn a_training_set_without_transitions_or_present_nodes_is_refused() {
         .unwrap_or_default();
     assert!(e.contains("training transitions"), "{e}");
 }
+
+/// The normal equations of every node-mask pattern together must fit in half the machine's
+/// memory (only one pattern's matrix was bounded: hundreds of finger configurations times a
+/// wide input aborted the allocation). 64 patterns of a 28,848-wide input ask for ≈ 400 GiB:
+/// refused on any machine with less than twice that, before anything is allocated.
+#[test]
+fn the_normal_equations_of_all_mask_patterns_must_fit_in_memory() {
+    let Some(have) = smg_data::memory::total_mib() else {
+        return; // no memory figure on this platform: the guard is not applied
+    };
+    let (samples, frames, nodes, ds_) = (64, 802, 12, 3);
+    let dims = smg_data::Dims {
+        samples,
+        frames,
+        nodes,
+        state_dims: ds_,
+        action_dims: 0,
+    };
+    // Sample s lacks the nodes of the set bits of s (6 bits: 64 distinct patterns).
+    let mask: Vec<bool> = (0..samples)
+        .flat_map(|s| (0..nodes).map(move |n| n >= 6 || s & (1 << n) == 0))
+        .collect();
+    let state: Vec<f32> = (0..dims.state_len())
+        .map(|i| {
+            let n = (i / ds_) % nodes;
+            let s = i / (frames * nodes * ds_);
+            if mask[s * nodes + n] {
+                ((i % 97) as f32 - 48.0) / 64.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let data = smg_data::Dataset::from_parts(smg_data::DatasetParts {
+        dims,
+        state,
+        mask: Some(mask),
+        ..smg_data::DatasetParts::default()
+    })
+    .unwrap();
+    let (c, n_in) = (801, 801 * nodes * ds_);
+    let need_mib = ((n_in as u64 + 1) * (n_in as u64 + 1 + 36) * 8 * 64) >> 20;
+    assert!(need_mib > 400_000);
+    if need_mib <= have / 2 {
+        return; // a machine this large can hold them
+    }
+    let mut config = cfg(c, 0);
+    config.selection.horizon = 1;
+    let e = LinearModel::fit(&data, &data, &config, &FitOptions::default())
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("64 node-mask patterns") && e.contains("half"),
+        "{e}"
+    );
+}
