@@ -7,7 +7,7 @@
 //!
 //! | family | hidden | epochs, batch_size, lr, patience | prediction step | context |
 //! |---|---|---|---|---|
-//! | LINEAR (`smg_baselines::LinearConfig`) | — (closed form) | only with `extra.refine` | `selection.horizon` | its 5 + 6 input frames |
+//! | LINEAR (`smg_baselines::LinearConfig`) | — (closed form) | not read (`extra.refine` carries its own) | `selection.horizon` | its 5 + 6 input frames |
 //! | MLP (`MlpConfig`) | `hidden = [h, h]` | `train.*` | `train.windows.horizon` | its input frames |
 //! | LSTM (`LstmConfig`) | `hidden` | `train.*` | `train.windows.horizon` | burn-in `min(50, context)` |
 //! | NRI (`smg_gnn::NriTrainConfig`) | encoder and decoder hidden | `train.*` (Adam) | `prediction_steps` | 5 frames (RNN burn-in), 1 (MLP decoder) |
