@@ -808,12 +808,39 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 to.display(),
                 s.kept.len()
             );
+            // Restoring copies whatever the code; only an xtask of the archive's code finds
+            // the cells under their keys (any other one would silently train them all again).
+            if let Some(note) = restore_note(&from.join(archive::MANIFEST), &code_versions(&root)) {
+                eprintln!("note: {note}");
+            }
             if !s.errors.is_empty() {
                 bail!("{} cell(s) could not be restored (above)", s.errors.len());
             }
             Ok(())
         }
     }
+}
+
+/// What to say after restoring an archive whose manifest (`path`) records keyed code other than
+/// `code`: this checkout's xtask keys those cells differently, so it would train them all
+/// again (`None` if the versions agree, or there is no readable manifest).
+fn restore_note(path: &Path, code: &BTreeMap<String, String>) -> Option<String> {
+    let m = read_manifest(path).ok().flatten()?;
+    let differ = differing_code(&m, code);
+    if differ.is_empty() {
+        return None;
+    }
+    let rev = m["revision"]
+        .as_str()
+        .filter(|r| !r.is_empty())
+        .unwrap_or("(none recorded)");
+    Some(format!(
+        "the archive was saved at revision {rev} with other keyed code than this checkout's \
+         ({}; `cargo xtask code-versions`): an xtask of this checkout keys its cells \
+         differently and would train every one of them again. Carry the run on with the xtask \
+         of that revision (runs/README.md has the commands).",
+        differ.join(", ")
+    ))
 }
 
 /// Refuses to save into an archive whose manifest (`path`) records keyed code other than
@@ -1178,6 +1205,37 @@ mod tests {
             );
             assert!(!e.contains("other versions"), "{text}: {e}");
         }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// A restore of an archive of other keyed code says that this checkout would retrain its
+    /// cells (restoring copied them, and the run then started every one afresh, silently).
+    #[test]
+    fn restoring_an_archive_of_other_keyed_code_says_so() {
+        let d = temp_dir("restore-note");
+        let path = d.join("archive.json");
+        let code: BTreeMap<String, String> = [("gnn", "aaaa"), ("build", "cccc")]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        assert_eq!(restore_note(&path, &code), None, "no manifest");
+        let write = |gnn: &str| {
+            let m = serde_json::json!({
+                "revision": "0123456789abcdef0123",
+                "code": {"gnn": gnn, "build": "cccc"},
+            });
+            std::fs::write(&path, m.to_string()).unwrap();
+        };
+        write("aaaa");
+        assert_eq!(restore_note(&path, &code), None, "same code");
+        write("ffff");
+        let note = restore_note(&path, &code).unwrap();
+        assert!(
+            note.contains("0123456789abcdef0123")
+                && note.contains("(gnn;")
+                && note.contains("train every one of them again"),
+            "{note}"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 
