@@ -75,7 +75,8 @@ enum Cmd {
         /// is safe while another run of the same checkout trains into the same directory —
         /// e.g. to look at a `paper` run that takes days; while such a run holds the
         /// directory, the report goes to `<out>/<profile>/partial-report/` (the run writes
-        /// `report.md` when it ends).
+        /// `report.md` when it ends). With no run there it holds the directory's lock while it
+        /// writes (a run started in those seconds is refused and can be started again).
         #[arg(long)]
         report_only: bool,
     },

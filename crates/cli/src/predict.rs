@@ -13,7 +13,8 @@ use smg_experiments::standalone;
 /// them) and the known actions; output rows: step, frame, node, present, predicted state…,
 /// true state… (CSV), or JSON with `prediction` and `truth` (H × N × Ds) and `present` (N).
 /// A node that is absent in the sample (`present` 0 / false: e.g. a finger the hand does not
-/// have) is predicted as zeros and is no part of any error: leave it out when comparing.
+/// have) holds zeros in both the prediction and the truth and is no part of any error: leave it
+/// out when comparing.
 #[derive(Debug, Args)]
 pub struct PredictArgs {
     /// Model directory (written by `smg train`).

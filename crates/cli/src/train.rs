@@ -302,12 +302,13 @@ fn file_checksum(path: &Path, flag: &str) -> anyhow::Result<String> {
 }
 
 /// What must be the same for a rerun into the same directory to continue a training: every
-/// setting but `--epochs` (a larger one extends the training), and the data files' contents.
+/// setting the model reads but `--epochs` (a larger one extends the training), and the data
+/// files' contents.
 fn request(
     a: &TrainArgs,
     extra: &serde_json::Map<String, serde_json::Value>,
 ) -> anyhow::Result<serde_json::Value> {
-    Ok(serde_json::json!({
+    let mut req = serde_json::json!({
         "model": a.model.kind().name(),
         "supervised": a.supervised,
         "edge_types": a.edge_types,
@@ -323,7 +324,21 @@ fn request(
         "config": extra,
         "train_checksum": file_checksum(&a.train, "--train")?,
         "valid_checksum": file_checksum(&a.valid, "--valid")?,
-    }))
+    });
+    drop_ignored(&mut req, a.model.kind());
+    Ok(req)
+}
+
+/// Removes the settings `model` does not read (its [`ignored_flags`]) from a request: they
+/// are no part of what a rerun must repeat. (A directory of an older `smg train`, which
+/// recorded them — e.g. LINEAR trained with `--lr 0.01`, now refused — is then compared
+/// without them too, instead of refusing both the old command and the one without the flag.)
+fn drop_ignored(req: &mut serde_json::Value, model: ModelKind) {
+    if let Some(m) = req.as_object_mut() {
+        for (id, _) in ignored_flags(model) {
+            m.remove(*id);
+        }
+    }
 }
 
 /// The fields in which `now` differs from `then`, as `field: then → now`.
@@ -343,9 +358,9 @@ fn differences(then: &serde_json::Value, now: &serde_json::Value) -> Vec<String>
         .collect()
 }
 
-/// Refuses to continue a training in `out` that was started with other settings or data, and
-/// records this request for the next rerun.
-fn guard_resume(out: &Path, req: &serde_json::Value) -> anyhow::Result<()> {
+/// Refuses to continue a training of `model` in `out` that was started with other settings or
+/// data, and records this request for the next rerun.
+fn guard_resume(out: &Path, req: &serde_json::Value, model: ModelKind) -> anyhow::Result<()> {
     if out.exists() && !out.is_dir() {
         bail!(
             "--out {}: expected a directory, found a file",
@@ -357,9 +372,11 @@ fn guard_resume(out: &Path, req: &serde_json::Value) -> anyhow::Result<()> {
         || out.join("model").join(TRAIN_CHECKPOINT).is_file();
     match std::fs::read_to_string(&path) {
         Ok(text) => {
-            let then: serde_json::Value = serde_json::from_str(&text).with_context(|| {
+            let mut then: serde_json::Value = serde_json::from_str(&text).with_context(|| {
                 format!("{}: not a training request of `smg train`", path.display())
             })?;
+            // (another recorded model is a difference in "model" all the same)
+            drop_ignored(&mut then, model);
             let diff = differences(&then, req);
             if started && !diff.is_empty() {
                 bail!(
@@ -586,7 +603,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             return Err(e).with_context(|| format!("--out {}", a.out.display()));
         }
     };
-    if let Err(e) = guard_resume(&a.out, &req) {
+    if let Err(e) = guard_resume(&a.out, &req, a.model.kind()) {
         // e.g. the request file could not be written after --out was created: the run
         // leaves the file system as it found it
         before.undo(&a.out);

@@ -99,6 +99,65 @@ fn train_evaluate_infer_predict_round_trip() {
         e.contains("--stride does not apply to --model hold-last"),
         "{e}"
     );
+    // A sample without its last finger: the prediction and the truth hold zeros there (the
+    // de-normalisation turned the absent node's 0 into the middle of the range, and the
+    // model's bias, both printed as plausible coordinates).
+    // (Shifted by 100 mm: the synthetic hand is centred, so the middle of its range is 0.)
+    let shifted = |from: &Path, to: &Path, mask: bool| {
+        let mut parts = smg_data::Dataset::load(from).unwrap().into_parts();
+        parts.state.iter_mut().for_each(|v| *v += 100.0);
+        let ds = smg_data::Dataset::from_parts(parts).unwrap();
+        let ds = if mask {
+            ds.mask_nodes(&[9, 10, 11]).unwrap()
+        } else {
+            ds
+        };
+        ds.save(to).unwrap();
+    };
+    let (train_far, masked) = (d.join("train-far.smg"), d.join("masked.smg"));
+    shifted(&train, &train_far, false);
+    shifted(&valid, &masked, true);
+    let lin_far = d.join("lin-far");
+    ok(&[
+        "train",
+        "--model",
+        "linear",
+        "--train",
+        s(&train_far),
+        "--valid",
+        s(&masked),
+        "--context",
+        "10",
+        "--stride",
+        "10",
+        "--out",
+        s(&lin_far),
+    ]);
+    let p: serde_json::Value = serde_json::from_str(&ok(&[
+        "predict",
+        "--checkpoint",
+        s(&lin_far),
+        "--data",
+        s(&masked),
+        "--horizon",
+        "3",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(p["present"][9], false, "{p}");
+    assert_eq!(p["present"][8], true, "{p}");
+    for key in ["prediction", "truth"] {
+        for step in p[key].as_array().unwrap() {
+            let nodes = step.as_array().unwrap();
+            for (n, node) in nodes.iter().enumerate().skip(9) {
+                assert!(
+                    node.as_array().unwrap().iter().all(|v| v == 0.0),
+                    "{key} {n}: {p}"
+                );
+            }
+            assert!(nodes[8].as_array().unwrap().iter().any(|v| v != 0.0));
+        }
+    }
     let json: serde_json::Value = serde_json::from_str(&ok(&[
         "evaluate",
         "--checkpoint",
@@ -827,4 +886,49 @@ fn data_in_another_unit_than_the_models_are_refused() {
             "{cmd}: {e}"
         );
     }
+}
+
+/// A LINEAR directory of an older `smg train`, whose request recorded `--lr 0.01` (a flag now
+/// refused for LINEAR): rerunning without the flag resumes it, as the settings LINEAR ignores
+/// are no part of what a rerun must repeat (both commands were refused). A setting it reads
+/// (`--context`) still has to match.
+#[test]
+fn settings_a_model_ignores_do_not_block_its_rerun() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (train, valid) = hand_sets(d, 6, 3, 30);
+    let out = d.join("lin");
+    let run = |context: &str| {
+        smg(&[
+            "train",
+            "--model",
+            "linear",
+            "--train",
+            s(&train),
+            "--valid",
+            s(&valid),
+            "--context",
+            context,
+            "--out",
+            s(&out),
+        ])
+    };
+    assert!(run("10").status.success());
+    let request = out.join("smg-train-request.json");
+    let mut req: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&request).unwrap()).unwrap();
+    assert!(req.get("lr").is_none(), "not recorded: {req}");
+    req["lr"] = serde_json::json!(0.01);
+    req["seed"] = serde_json::json!(7);
+    std::fs::write(&request, req.to_string()).unwrap();
+    let again = run("10");
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let other = run("12");
+    assert!(!other.status.success());
+    let e = String::from_utf8_lossy(&other.stderr);
+    assert!(e.contains("context: 10 → 12") && !e.contains("lr"), "{e}");
 }

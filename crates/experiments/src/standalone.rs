@@ -270,7 +270,7 @@ fn check_sample(ds: &Dataset, sample: usize) -> Result<()> {
 
 /// Rolls a model out `horizon` steps after the context window that ends at frame
 /// `start + context − 1` of `sample`; returns `(prediction, truth)` `[1, H, N, Ds]` in the
-/// data's original units.
+/// data's original units, with zeros at the sample's absent nodes.
 pub fn predict(
     dir: &Path,
     data: &Dataset,
@@ -303,5 +303,16 @@ pub fn predict(
     let mut truth = fb.target;
     rec.normalisation.denormalise_state(&mut pred.data)?;
     rec.normalisation.denormalise_state(&mut truth.data)?;
+    // The raw-buffer mapping moves every value, so an absent node's 0 became the middle of the
+    // training range (and a model's bias there): absent nodes are zeros again, as in the data.
+    for t in [&mut pred, &mut truth] {
+        let sh = t.shape;
+        for (k, chunk) in t.data.chunks_exact_mut(sh.dims.max(1)).enumerate() {
+            let (b, n) = (k / (sh.frames * sh.nodes).max(1), k % sh.nodes.max(1));
+            if !fb.input.mask.get(b * sh.nodes + n).copied().unwrap_or(true) {
+                chunk.fill(0.0);
+            }
+        }
+    }
     Ok((pred, truth))
 }

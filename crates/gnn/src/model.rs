@@ -28,9 +28,10 @@ pub struct NriDims {
 }
 
 impl NriDims {
-    /// Node input features `D = Ds + F`.
+    /// Node input features `D = Ds + F` (saturating: dims that overflow match no layer, so
+    /// [`Nri::predict`] on a model whose public dims were set so refuses them, not panics).
     pub fn node_input(&self) -> usize {
-        self.state_dims + self.action_dims
+        self.state_dims.saturating_add(self.action_dims)
     }
 }
 
@@ -271,10 +272,10 @@ impl Nri {
         let ok = match (&self.decoder, self.config.supervision, self.config.decoder) {
             (None, Supervision::EncoderOnly, _) => true,
             (Some(Decoder::Mlp(m)), s, DecoderKind::Mlp) if s != Supervision::EncoderOnly => {
-                fits(&m.msg_fc1, 2 * d, &m.out_fc3)
+                fits(&m.msg_fc1, d.saturating_mul(2), &m.out_fc3)
             }
             (Some(Decoder::Rnn(r)), s, DecoderKind::Rnn) if s != Supervision::EncoderOnly => {
-                fits(&r.msg_fc1, 2 * h, &r.out_fc3) && r.input_r.in_features == d
+                fits(&r.msg_fc1, h.saturating_mul(2), &r.out_fc3) && r.input_r.in_features == d
             }
             _ => false,
         };

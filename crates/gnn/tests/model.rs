@@ -455,8 +455,10 @@ fn a_model_whose_config_was_changed_after_building_is_refused() {
         model.predict(&a).unwrap();
         model.infer_graph(&a).unwrap();
         type Change = (&'static str, fn(&mut Nri));
-        let changes: [Change; 6] = [
+        let changes: [Change; 7] = [
             ("edge types", |m| m.config.edge_types = 3),
+            // (Ds + F overflowed: a panic in debug builds)
+            ("action dims", |m| m.dims.action_dims = usize::MAX),
             ("encoder frames", |m| m.dims.encoder_frames = 3),
             ("decoder kind", |m| {
                 m.config.decoder = match m.config.decoder {

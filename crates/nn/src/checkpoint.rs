@@ -6,7 +6,7 @@
 //! | bytes | content |
 //! |---|---|
 //! | 8 | magic `SMGCKPT\0` |
-//! | 4 | format version ([`FORMAT_VERSION`]; versions 1 and 2, without [`TrainState::seconds`] and [`TrainState::settings`], still read) |
+//! | 4 | format version ([`FORMAT_VERSION`]; version 1, without [`TrainState::seconds`] and [`TrainState::settings`], and version 2, without the settings, still read) |
 //! | 8 | architecture hash (model configuration + parameter layout) |
 //! | 8 | payload length in bytes |
 //! | 8 | FNV-1a 64 checksum of the payload |
@@ -207,7 +207,8 @@ pub struct TrainState {
 /// Adam's moments, the epoch count of the learning-rate schedule, the shuffling stream, the
 /// best model so far — and the result would be reproducible by neither. The epoch budget,
 /// the patience, the progress bar and `max_epochs_this_run` are not among them: they may
-/// change between runs (to train for longer, say).
+/// change between runs (a larger budget continues a training that has not stopped early; one
+/// that stopped early stays stopped, whatever the new patience).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct ResumeSettings {
     /// [`TrainConfig::batch_size`].

@@ -118,7 +118,8 @@ pub struct TrainConfig {
     /// Checkpoint file written after every epoch; training resumes from it if it exists, with
     /// the same [`ResumeSettings`] (batch size, seed, optimiser, schedule, clipping, shards
     /// and number of training examples; others are [`NnError::ResumeMismatch`]). The epoch
-    /// budget and the patience may change between runs.
+    /// budget and the patience may change between runs (a training that stopped early stays
+    /// stopped).
     pub checkpoint: Option<PathBuf>,
     /// Stop after this many epochs of *this call* (to interrupt deliberately; `None`: run to
     /// the end). Resuming later continues exactly where it stopped.

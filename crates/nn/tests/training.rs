@@ -819,7 +819,7 @@ fn a_format_1_checkpoint_loads_and_resumes() {
             assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "{x} vs {y}");
         }
     }
-    // Saved again, it is a format-2 file.
+    // Saved again, it is a file of the current format.
     let again = std::fs::read(&path).unwrap();
     assert_eq!(
         u32::from_le_bytes(again[8..12].try_into().unwrap()),

@@ -787,7 +787,9 @@ pub struct WriteOptions {
 }
 
 /// Generates all six sets and writes them to `dir` as `{set}.smg` (and `.npy` files with
-/// `opts.npy`) plus `suite.json` (the configuration). Returns the paths written.
+/// `opts.npy`) plus `suite.json` (the configuration). Returns the paths written. Nothing is
+/// written unless every set was generated; an I/O error while writing leaves the files
+/// written before it (each one complete: they are written atomically).
 pub fn write_suite(
     cfg: &SuiteConfig,
     dir: &Path,
@@ -802,6 +804,22 @@ pub fn write_suite(
     // simulation fails (every set is generated before the first file is written; the six
     // sets of the thesis suite take about 21 MB).
     cfg.validate()?;
+    // All six sets are held at once: together they must fit (each set is checked alone too).
+    Dims {
+        samples: ALL_SETS.iter().map(|s| s.samples()).sum(),
+        frames: cfg.timing.frames,
+        nodes: MAX_FINGERS * POINTS_PER_FINGER,
+        state_dims: 3,
+        action_dims: MAX_FINGERS,
+    }
+    .check_buffers()
+    .map_err(|e| {
+        invalid(
+            "suite.timing.frames",
+            "a number of frames for which the six sets' data fit in memory together",
+            format!("{} ({e})", cfg.timing.frames),
+        )
+    })?;
     let sets = generate_suite(cfg, progress)?;
     std::fs::create_dir_all(dir).map_err(|e| io(dir, &e))?;
     let mut written = Vec::new();
