@@ -428,13 +428,13 @@ struct CheckpointV1 {
     train: Option<TrainStateV1>,
 }
 
-impl From<CheckpointV1> for Checkpoint {
+impl From<CheckpointV1> for CheckpointV2 {
     fn from(c: CheckpointV1) -> Self {
-        Checkpoint {
+        CheckpointV2 {
             epoch: c.epoch,
             tensors: c.tensors,
             optimizer: c.optimizer,
-            train: c.train.map(|t| TrainState {
+            train: c.train.map(|t| TrainStateV2 {
                 epochs_done: t.epochs_done,
                 train_losses: t.train_losses,
                 valid_losses: t.valid_losses,
@@ -444,7 +444,6 @@ impl From<CheckpointV1> for Checkpoint {
                 stopped: t.stopped,
                 best: t.best,
                 seconds: 0.0,
-                settings: None,
             }),
         }
     }
@@ -639,7 +638,7 @@ impl Checkpoint {
         let (ckpt, used): (Checkpoint, usize) = match version {
             1 => {
                 let (v1, used): (CheckpointV1, usize) = decode_bounded(payload).map_err(codec)?;
-                (v1.into(), used)
+                (CheckpointV2::from(v1).into(), used)
             }
             2 => {
                 let (v2, used): (CheckpointV2, usize) = decode_bounded(payload).map_err(codec)?;

@@ -519,6 +519,26 @@ fn first_error_by_index<T: Send>(
     Ok(out)
 }
 
+/// Whether `samples` samples of the suite's shape fit in memory (`what` names them in the
+/// error, which is reported against `suite.timing.frames`).
+fn check_fits(cfg: &SuiteConfig, samples: usize, what: &str) -> Result<()> {
+    Dims {
+        samples,
+        frames: cfg.timing.frames,
+        nodes: MAX_FINGERS * POINTS_PER_FINGER,
+        state_dims: 3,
+        action_dims: MAX_FINGERS,
+    }
+    .check_buffers()
+    .map_err(|e| {
+        invalid(
+            "suite.timing.frames",
+            &format!("a number of frames for which {what} fit in memory"),
+            format!("{} ({e})", cfg.timing.frames),
+        )
+    })
+}
+
 fn data_err(e: smg_data::DataError) -> SoftHandError {
     SoftHandError::Data(e.to_string())
 }
@@ -533,21 +553,7 @@ pub fn generate_set(
     let plans = plan(set);
     // The whole set must fit before the first simulation starts (each sample is checked on
     // its own as well).
-    Dims {
-        samples: plans.len(),
-        frames: cfg.timing.frames,
-        nodes: MAX_FINGERS * POINTS_PER_FINGER,
-        state_dims: 3,
-        action_dims: MAX_FINGERS,
-    }
-    .check_buffers()
-    .map_err(|e| {
-        invalid(
-            "suite.timing.frames",
-            &format!("a number of frames for which {set:?}'s data fit in memory"),
-            format!("{} ({e})", cfg.timing.frames),
-        )
-    })?;
+    check_fits(cfg, plans.len(), &format!("{set:?}'s data"))?;
     let done = std::sync::atomic::AtomicUsize::new(0);
     let outs = first_error_by_index(plans.len(), |k| {
         let out = simulate_sample(cfg, set, &plans[k]);
@@ -805,21 +811,11 @@ pub fn write_suite(
     // sets of the thesis suite take about 21 MB).
     cfg.validate()?;
     // All six sets are held at once: together they must fit (each set is checked alone too).
-    Dims {
-        samples: ALL_SETS.iter().map(|s| s.samples()).sum(),
-        frames: cfg.timing.frames,
-        nodes: MAX_FINGERS * POINTS_PER_FINGER,
-        state_dims: 3,
-        action_dims: MAX_FINGERS,
-    }
-    .check_buffers()
-    .map_err(|e| {
-        invalid(
-            "suite.timing.frames",
-            "a number of frames for which the six sets' data fit in memory together",
-            format!("{} ({e})", cfg.timing.frames),
-        )
-    })?;
+    check_fits(
+        cfg,
+        ALL_SETS.iter().map(|s| s.samples()).sum(),
+        "the six sets' data together",
+    )?;
     let sets = generate_suite(cfg, progress)?;
     std::fs::create_dir_all(dir).map_err(|e| io(dir, &e))?;
     let mut written = Vec::new();
