@@ -40,8 +40,8 @@ pub enum Supervision {
 }
 
 /// The complete configuration of an NRI model. Defaults follow the thesis' SMG settings
-/// where they exist (hidden 256, τ 0.5, σ² 5e−5, K 2) — the MLP decoder hidden size of the
-/// thesis code was 400; we default to 256 as the NRI reference.
+/// where they exist (encoder hidden 256, τ 0.5, σ² 5e−5, K 2); the thesis does not state the
+/// decoders' width, which defaults to 256 as in the NRI reference (docs/model.md, "Width").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct NriConfig {
