@@ -78,5 +78,5 @@ pub use common::{
 pub use error::{BaselineError, Result};
 pub use flat::FlatInput;
 pub use linear::{LinearConfig, LinearModel};
-pub use lstm::{LstmConfig, LstmModel, LstmVariant};
+pub use lstm::{LstmConfig, LstmModel, LstmVariant, MAX_LSTM_LAYERS};
 pub use mlp::{MlpConfig, MlpModel};

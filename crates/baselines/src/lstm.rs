@@ -38,6 +38,9 @@ pub enum LstmVariant {
     Joint,
 }
 
+/// Most stacked layers an [`LstmConfig`] may ask for (the thesis uses 2).
+pub const MAX_LSTM_LAYERS: usize = 64;
+
 /// Configuration of the LSTM baseline (defaults: the thesis' — widths 256, 2 LSTM layers,
 /// 50 burn-in frames, 10 predicted steps, Gaussian NLL; NRI's Xavier-normal initialisation
 /// with bias 0.1 for the MLPs, PyTorch's for the LSTM).
@@ -48,7 +51,7 @@ pub struct LstmConfig {
     pub variant: LstmVariant,
     /// Width of the input and output MLPs, and of the single LSTM.
     pub hidden: usize,
-    /// Stacked LSTM layers.
+    /// Stacked LSTM layers, 1 to [`MAX_LSTM_LAYERS`].
     pub layers: usize,
     /// Width of the joint LSTM and output MLP (`None`: N × `hidden`, as NRI).
     pub joint_hidden: Option<usize>,
@@ -93,6 +96,14 @@ impl LstmConfig {
         }
         if self.layers == 0 {
             return Err(config("lstm.layers", 0, "at least 1"));
+        }
+        if self.layers > MAX_LSTM_LAYERS {
+            // (a mistyped 10^6 layers of width 1 built and then took minutes per step)
+            return Err(config(
+                "lstm.layers",
+                self.layers,
+                "at most 64 stacked layers (MAX_LSTM_LAYERS; the thesis uses 2)",
+            ));
         }
         if self.joint_hidden == Some(0) {
             return Err(config("lstm.joint_hidden", 0, "at least 1"));

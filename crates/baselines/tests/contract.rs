@@ -419,4 +419,21 @@ fn models_of_nothing_are_refused() {
         assert!(MlpModel::new(&MlpConfig::default(), dims, u).is_err());
         assert!(LstmModel::new(&small_lstm(LstmVariant::Single), dims, u).is_err());
     }
+    // A stack of a million layers (width 1) built and then crawled: refused, naming the field.
+    let deep = LstmConfig {
+        layers: 1_000_000,
+        hidden: 1,
+        ..small_lstm(LstmVariant::Single)
+    };
+    let e = LstmModel::new(&deep, HAND, Units::Normalised)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("lstm.layers") && e.contains("64"), "{e}");
+    let most = LstmConfig {
+        layers: smg_baselines::MAX_LSTM_LAYERS,
+        hidden: 1,
+        ..small_lstm(LstmVariant::Single)
+    };
+    assert!(LstmModel::new(&most, HAND, Units::Normalised).is_ok());
 }
