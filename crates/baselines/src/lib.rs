@@ -79,4 +79,4 @@ pub use error::{BaselineError, Result};
 pub use flat::FlatInput;
 pub use linear::{LinearConfig, LinearModel};
 pub use lstm::{LstmConfig, LstmModel, LstmVariant, MAX_LSTM_LAYERS};
-pub use mlp::{MlpConfig, MlpModel};
+pub use mlp::{MAX_MLP_LAYERS, MlpConfig, MlpModel};

@@ -24,7 +24,7 @@ use crate::flat::{FlatInput, FlatNet};
 pub struct MlpConfig {
     /// Input and output definition.
     pub input: FlatInput,
-    /// Hidden layer widths (ReLU after each).
+    /// Hidden layer widths (ReLU after each), at most [`MAX_MLP_LAYERS`] of them.
     pub hidden: Vec<usize>,
     /// Training.
     pub train: TrainSettings,
@@ -43,6 +43,13 @@ impl Default for MlpConfig {
 impl MlpConfig {
     fn validate(&self) -> Result<()> {
         self.input.validate()?;
+        if self.hidden.len() > MAX_MLP_LAYERS {
+            return Err(config(
+                "mlp.hidden",
+                format!("{} hidden layers", self.hidden.len()),
+                "at most 64 hidden layers (MAX_MLP_LAYERS; the thesis uses 2)",
+            ));
+        }
         if self.hidden.contains(&0) || self.hidden.iter().any(|&h| h > smg_nn::MAX_DIM) {
             return Err(config(
                 "mlp.hidden",
@@ -53,6 +60,9 @@ impl MlpConfig {
         self.train.validate("mlp.train")
     }
 }
+
+/// Most hidden layers an [`MlpConfig`] may ask for (the thesis uses 2).
+pub const MAX_MLP_LAYERS: usize = 64;
 
 /// The MLP baseline (a [`ForwardModel`] named `mlp`).
 #[derive(Clone, Debug)]

@@ -436,4 +436,13 @@ fn models_of_nothing_are_refused() {
         ..small_lstm(LstmVariant::Single)
     };
     assert!(LstmModel::new(&most, HAND, Units::Normalised).is_ok());
+    let deep = MlpConfig {
+        hidden: vec![1; 1_000_000],
+        ..MlpConfig::default()
+    };
+    let e = MlpModel::new(&deep, HAND, Units::Normalised)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("1000000 hidden layers") && e.len() < 300, "{e}");
 }
