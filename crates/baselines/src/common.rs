@@ -52,10 +52,17 @@ pub struct Windows {
     /// First start frame.
     pub first_start: usize,
     /// At most this many windows per sample (`None`: all), chosen as
-    /// [`WindowSpec::max_per_sample`] chooses them — so baselines and NRI models see the same
-    /// training windows.
+    /// [`WindowSpec::max_per_sample`] chooses them.
     #[serde(default)]
     pub max_per_sample: Option<usize>,
+    /// The first frame a window predicts (`None`: no bound): windows start at
+    /// `max(first_start, first_prediction − context)` for a model of `context` frames, so
+    /// that models of different context lengths predict the same frames. The experiment
+    /// suite and `smg train` set it to the protocol's context (`--context`), so that with the
+    /// same `stride` and `max_per_sample` every family — LINEAR and the MLP with their 6
+    /// frames, the LSTM with its 50, the NRI models — trains on the same predicted frames.
+    #[serde(default)]
+    pub first_prediction: Option<usize>,
 }
 
 impl Default for Windows {
@@ -65,17 +72,22 @@ impl Default for Windows {
             stride: 1,
             first_start: 0,
             max_per_sample: None,
+            first_prediction: None,
         }
     }
 }
 
 impl Windows {
-    /// The window spec for a model that needs `context` ground-truth frames.
+    /// The window spec for a model that needs `context` ground-truth frames (starting at
+    /// `first_prediction − context` when that is later than `first_start`).
     pub fn spec(&self, context: usize) -> WindowSpec {
+        let first_start = self.first_prediction.map_or(self.first_start, |p| {
+            self.first_start.max(p.saturating_sub(context))
+        });
         WindowSpec {
             context,
             horizon: self.horizon,
-            first_start: self.first_start,
+            first_start,
             stride: self.stride,
             max_per_sample: self.max_per_sample,
             encoder: None,

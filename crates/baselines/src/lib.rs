@@ -44,7 +44,7 @@
 //!
 //! let cfg = LinearConfig {
 //!     input: FlatInput { state_frames: 1, action_frames: 1, residual: false },
-//!     selection: Windows { horizon: 5, stride: 5, first_start: 0, max_per_sample: None },
+//!     selection: Windows { horizon: 5, stride: 5, ..Windows::default() },
 //!     ..LinearConfig::default()
 //! };
 //! let fitted = LinearModel::fit(&data, &data, &cfg, &FitOptions::default())?;

@@ -82,6 +82,7 @@ impl Default for LstmConfig {
                     stride: 10,
                     first_start: 0,
                     max_per_sample: None,
+                    first_prediction: None,
                 },
                 ..TrainSettings::default()
             },

@@ -23,6 +23,7 @@ fn settings(epochs: usize, horizon: usize, stride: usize, lr: f64) -> TrainSetti
             stride,
             first_start: 0,
             max_per_sample: None,
+            first_prediction: None,
         },
         loss: Loss::Mse,
         ..TrainSettings::default()
@@ -150,6 +151,7 @@ fn save_load_round_trip_for_every_model() {
             stride: 4,
             first_start: 0,
             max_per_sample: None,
+            first_prediction: None,
         },
         ..LinearConfig::default()
     };
@@ -217,6 +219,7 @@ fn linear_refinement_trains_through_the_roll_out_and_is_kept_only_if_better() {
         stride: 3,
         first_start: 0,
         max_per_sample: None,
+        first_prediction: None,
     };
     // A deliberately over-regularised closed form (λ = 0.1) that refinement can improve on
     // the windows it trains on (validation = training set here, so the objectives agree).
@@ -342,6 +345,7 @@ fn the_per_sample_window_limit_reaches_the_window_spec() {
         stride: 2,
         first_start: 0,
         max_per_sample: None,
+        first_prediction: None,
     };
     let limited = Windows {
         max_per_sample: Some(2),
@@ -357,6 +361,46 @@ fn the_per_sample_window_limit_reaches_the_window_spec() {
     let back: Windows =
         serde_json::from_str(r#"{"horizon":5,"stride":2,"first_start":0}"#).unwrap();
     assert_eq!(back, all);
+}
+
+#[test]
+fn models_of_different_contexts_predict_the_same_frames_from_first_prediction() {
+    let data = common::soft_hand(2, 40);
+    let w = Windows {
+        horizon: 5,
+        stride: 5,
+        first_start: 0,
+        max_per_sample: Some(3),
+        first_prediction: Some(20),
+    };
+    let predicted = |context: usize| -> Vec<(usize, usize)> {
+        w.spec(context)
+            .windows(&data)
+            .unwrap()
+            .iter()
+            .map(|x| (x.sample, x.start + context))
+            .collect()
+    };
+    // A 6-frame model (LINEAR, MLP) and a 20-frame one (the LSTM's burn-in) predict the
+    // same frames, from frame 20 on.
+    let (short, long) = (predicted(6), predicted(20));
+    assert_eq!(short, long);
+    assert_eq!(short.len(), 6, "3 windows × 2 samples: {short:?}");
+    assert!(short.iter().all(|&(_, f)| f >= 20), "{short:?}");
+    // Without the bound the short model starts at frame 0 and predicts from frame 6.
+    let free = Windows {
+        first_prediction: None,
+        ..w
+    };
+    let first = free.spec(6).windows(&data).unwrap()[0];
+    assert_eq!(first.start + 6, 6);
+    // A bound before the context changes nothing; first_start still applies.
+    let early = Windows {
+        first_prediction: Some(3),
+        first_start: 2,
+        ..w
+    };
+    assert_eq!(early.spec(6).first_start, 2);
 }
 
 /// A training report without its wall time (the one field that is not deterministic).

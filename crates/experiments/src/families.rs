@@ -70,25 +70,45 @@ fn merge(base: &mut serde_json::Value, extra: &serde_json::Value) {
 
 /// Fields of each family's configuration that its row (`--model`, `--supervised`,
 /// `--edge-types`, `--prediction-steps`, `--context`, `--encoder-frames`, or the profile's
-/// protocol) sets: an extra that changed them would train another model than the one its
-/// label, key and evaluation describe (an `edge_types` of 10 trained, then could not be
-/// evaluated; a `decoder` of `mlp` under `nri-rnn` trained an NRI-mlp recorded as NRI-rnn).
-fn owned_fields(kind: ModelKind) -> &'static [&'static str] {
-    match kind {
-        ModelKind::Linear => &["selection.horizon"],
-        ModelKind::Mlp => &["train.windows.horizon"],
-        ModelKind::Lstm => &["train.windows.horizon", "burn_in"],
-        ModelKind::NriMlp | ModelKind::NriRnn => &[
+/// protocol) or the seed loop sets: an extra that changed them would train another model than
+/// the one its label, key and evaluation describe (an `edge_types` of 10 trained, then could
+/// not be evaluated; a `decoder` of `mlp` under `nri-rnn` trained an NRI-mlp recorded as
+/// NRI-rnn; a `train.seed` trained every seed alike and reported a spread of 0; a
+/// `model.encoder_hidden` of 128 trained Table 6.3's "encoder 400" rows at 128). The
+/// encoder width, patience and encoder dropout are owned only by rows that set their own
+/// (`edge_type_encoder_hidden`, `edge_type_patience`, `supervised_encoder_dropout`); for the
+/// other rows an extra may set them.
+fn owned_fields(spec: &ModelSpec, settings: &FamilySettings) -> Vec<&'static str> {
+    let mut owned = match spec.kind {
+        ModelKind::Linear => vec!["selection.horizon"],
+        ModelKind::Mlp => vec!["train.windows.horizon", "train.seed"],
+        ModelKind::Lstm => vec!["train.windows.horizon", "train.seed", "burn_in"],
+        ModelKind::NriMlp | ModelKind::NriRnn => vec![
             "model.edge_types",
             "model.decoder",
             "model.supervision",
+            "model.init_seed",
             "context",
             "encoder_frames",
             "prediction_steps",
             "first_start",
+            "train.seed",
         ],
-        ModelKind::HoldLast => &[],
+        ModelKind::HoldLast => Vec::new(),
+    };
+    let trained = !matches!(spec.kind, ModelKind::Linear | ModelKind::HoldLast);
+    if trained && spec.patience.is_some() {
+        owned.push("train.patience");
     }
+    if spec.kind.is_nri() {
+        if spec.encoder_hidden.is_some() {
+            owned.push("model.encoder_hidden");
+        }
+        if encoder_dropout(spec, settings).is_some() {
+            owned.push("model.encoder_dropout");
+        }
+    }
+    owned
 }
 
 /// The value at the dotted `path` of `v`, as JSON text.
@@ -107,10 +127,11 @@ fn has_path(v: &serde_json::Value, path: &str) -> bool {
 
 /// `base` with `settings.extra` merged in, as the family's config type.
 fn with_extra<T: Serialize + DeserializeOwned>(
-    kind: ModelKind,
+    spec: &ModelSpec,
     base: &T,
     settings: &FamilySettings,
 ) -> Result<T> {
+    let kind = spec.kind;
     let mut v = serde_json::to_value(base).map_err(|e| {
         ExpError::config(
             format!("models.{}", kind.name()),
@@ -119,11 +140,16 @@ fn with_extra<T: Serialize + DeserializeOwned>(
         )
     })?;
     let extra = serde_json::Value::Object(settings.extra.clone());
-    if let Some(f) = owned_fields(kind).iter().find(|f| has_path(&extra, f)) {
+    if let Some(f) = owned_fields(spec, settings)
+        .iter()
+        .find(|f| has_path(&extra, f))
+    {
         return Err(ExpError::config(
             format!("models.{}.extra.{f}", kind.name()),
-            "no value: the model's row sets it (the model, --supervised, --edge-types, \
-             --prediction-steps, --context or --encoder-frames; in a profile, the protocol)",
+            "no value: the model's row or seed sets it (the model, --supervised, --edge-types, \
+             --prediction-steps, --context, --encoder-frames or --seed; in a profile, the \
+             protocol, e.g. edge_type_encoder_hidden, edge_type_patience, \
+             supervised_encoder_dropout, or the seeds)",
             extra_value(&extra, f),
         ));
     }
@@ -205,6 +231,8 @@ fn train_settings(
             stride: req.windows.stride,
             first_start: 0,
             max_per_sample: req.windows.max_per_sample,
+            // Every family predicts the same frames, from the protocol's context on.
+            first_prediction: Some(req.windows.context),
         },
         ..base
     }
@@ -229,10 +257,12 @@ fn linear_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LinearConfi
             stride: req.windows.stride,
             first_start: 0,
             max_per_sample: req.windows.max_per_sample,
+            // Every family predicts the same frames, from the protocol's context on.
+            first_prediction: Some(req.windows.context),
         },
         ..LinearConfig::default()
     };
-    with_extra(ModelKind::Linear, &base, s)
+    with_extra(req.spec, &base, s)
 }
 
 fn mlp_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<MlpConfig> {
@@ -242,7 +272,7 @@ fn mlp_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<MlpConfig> {
         train: train_settings(d.train.clone(), s, req),
         ..d
     };
-    with_extra(ModelKind::Mlp, &base, s)
+    with_extra(req.spec, &base, s)
 }
 
 fn lstm_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LstmConfig> {
@@ -253,7 +283,7 @@ fn lstm_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LstmConfig> {
         train: train_settings(d.train.clone(), s, req),
         ..d
     };
-    with_extra(ModelKind::Lstm, &base, s)
+    with_extra(req.spec, &base, s)
 }
 
 /// The encoder dropout of an NRI row: the family's `supervised_encoder_dropout` for a
@@ -311,7 +341,7 @@ fn nri_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<NriTrainConfig
             ..d.train.clone()
         },
     };
-    with_extra(req.spec.kind, &base, s)
+    with_extra(req.spec, &base, s)
 }
 
 /// A baseline model as a [`TrainedModel`].
@@ -532,6 +562,11 @@ pub fn load(spec: &ModelSpec, dir: &Path) -> Result<Box<dyn TrainedModel>> {
 mod tests {
     use super::*;
 
+    /// An unsupervised row of `kind` (d = 2, ps = 10) without overrides.
+    fn spec(kind: ModelKind) -> ModelSpec {
+        ModelSpec::new(kind, false, 2, 10)
+    }
+
     #[test]
     fn supervised_encoder_dropout_reaches_only_supervised_rows() {
         let s = FamilySettings {
@@ -566,30 +601,30 @@ mod tests {
             extra: Default::default(),
         };
         let base = smg_baselines::MlpConfig::default();
-        assert!(with_extra(ModelKind::Mlp, &base, &s).is_ok());
+        assert!(with_extra(&spec(ModelKind::Mlp), &base, &s).is_ok());
         s.extra = serde_json::from_str(r#"{"hiden": [4], "train": {"epoks": 3}}"#).unwrap();
-        let e = with_extra(ModelKind::Mlp, &base, &s)
+        let e = with_extra(&spec(ModelKind::Mlp), &base, &s)
             .unwrap_err()
             .to_string();
         assert!(e.contains("models.mlp.extra"), "{e}");
         assert!(e.contains("hiden") && e.contains("train.epoks"), "{e}");
         // Known fields, nested ones and explicit nulls of optional fields pass.
         s.extra = serde_json::from_str(r#"{"hidden": [4], "train": {"epochs": 3}}"#).unwrap();
-        let c = with_extra(ModelKind::Mlp, &base, &s).unwrap();
+        let c = with_extra(&spec(ModelKind::Mlp), &base, &s).unwrap();
         assert_eq!((c.hidden, c.train.epochs), (vec![4], 3));
         let nri = smg_gnn::NriConfig::default();
         s.extra = serde_json::from_str(r#"{"encoder_dropout": null}"#).unwrap();
-        assert!(with_extra(ModelKind::NriRnn, &nri, &s).is_ok());
+        assert!(with_extra(&spec(ModelKind::NriRnn), &nri, &s).is_ok());
         // A misspelt key is refused even when set to null, and inside an optional field the
         // path is spelt as written.
         s.extra = serde_json::from_str(r#"{"encoder_dropuot": null}"#).unwrap();
-        let e = with_extra(ModelKind::NriRnn, &nri, &s)
+        let e = with_extra(&spec(ModelKind::NriRnn), &nri, &s)
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown field(s) encoder_dropuot"), "{e}");
         let lin = smg_baselines::LinearConfig::default();
         s.extra = serde_json::from_str(r#"{"refine": {"epochs": 2, "batch_sise": 4}}"#).unwrap();
-        let e = with_extra(ModelKind::Linear, &lin, &s)
+        let e = with_extra(&spec(ModelKind::Linear), &lin, &s)
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown field(s) refine.batch_sise"), "{e}");
@@ -618,19 +653,95 @@ mod tests {
             (r#"{"context": 7, "model": {"tau": 0.7}}"#, "context"),
         ] {
             s.extra = serde_json::from_str(extra).unwrap();
-            let e = with_extra(ModelKind::NriRnn, &nri, &s)
+            let e = with_extra(&spec(ModelKind::NriRnn), &nri, &s)
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(&format!("models.nri-rnn.extra.{field}")), "{e}");
         }
         // Other fields of the same objects stay settable.
         s.extra = serde_json::from_str(r#"{"model": {"tau": 0.7}, "stride": 3}"#).unwrap();
-        let c = with_extra(ModelKind::NriRnn, &nri, &s).unwrap();
+        let c = with_extra(&spec(ModelKind::NriRnn), &nri, &s).unwrap();
         assert_eq!((c.model.tau, c.stride), (0.7, 3));
         let mlp = smg_baselines::MlpConfig::default();
         s.extra = serde_json::from_str(r#"{"train": {"windows": {"horizon": 3}}}"#).unwrap();
-        assert!(with_extra(ModelKind::Mlp, &mlp, &s).is_err());
+        assert!(with_extra(&spec(ModelKind::Mlp), &mlp, &s).is_err());
         s.extra = serde_json::from_str(r#"{"train": {"windows": {"stride": 3}}}"#).unwrap();
-        assert!(with_extra(ModelKind::Mlp, &mlp, &s).is_ok());
+        assert!(with_extra(&spec(ModelKind::Mlp), &mlp, &s).is_ok());
+    }
+
+    #[test]
+    fn extras_cannot_change_seeds_or_the_rows_own_overrides() {
+        let mut s = FamilySettings {
+            hidden: 8,
+            epochs: 1,
+            batch_size: 4,
+            lr: 1e-3,
+            patience: None,
+            supervised_encoder_dropout: Some(0.5),
+            extra: Default::default(),
+        };
+        let nri = smg_gnn::NriTrainConfig::default();
+        let mlp = smg_baselines::MlpConfig::default();
+        let lstm = smg_baselines::LstmConfig::default();
+        let refused = |spec: &ModelSpec, extra: &str, field: &str, s: &mut FamilySettings| {
+            s.extra = serde_json::from_str(extra).unwrap();
+            let e = match spec.kind {
+                ModelKind::Mlp => with_extra(spec, &mlp, s).map(|_| ()),
+                ModelKind::Lstm => with_extra(spec, &lstm, s).map(|_| ()),
+                _ => with_extra(spec, &nri, s).map(|_| ()),
+            }
+            .unwrap_err()
+            .to_string();
+            assert!(
+                e.contains(&format!("models.{}.extra.{field}", spec.kind.name())),
+                "{e}"
+            );
+        };
+        // The seed loop's fields, in every trained family.
+        let nri_row = spec(ModelKind::NriRnn);
+        refused(&nri_row, r#"{"train": {"seed": 1}}"#, "train.seed", &mut s);
+        refused(
+            &nri_row,
+            r#"{"model": {"init_seed": 1}}"#,
+            "model.init_seed",
+            &mut s,
+        );
+        refused(
+            &spec(ModelKind::Mlp),
+            r#"{"train": {"seed": 1}}"#,
+            "train.seed",
+            &mut s,
+        );
+        refused(
+            &spec(ModelKind::Lstm),
+            r#"{"train": {"seed": 1}}"#,
+            "train.seed",
+            &mut s,
+        );
+        // A row with its own encoder width and patience (Table 6.3's) owns them ...
+        let mut wide = ModelSpec::new(ModelKind::NriRnn, false, 3, 10);
+        wide.encoder_hidden = Some(400);
+        wide.patience = Some(3);
+        let e = r#"{"model": {"encoder_hidden": 128}}"#;
+        refused(&wide, e, "model.encoder_hidden", &mut s);
+        refused(
+            &wide,
+            r#"{"train": {"patience": 9}}"#,
+            "train.patience",
+            &mut s,
+        );
+        // ... the other rows take them from the extra.
+        s.extra =
+            serde_json::from_str(r#"{"model": {"encoder_hidden": 128}, "train": {"patience": 9}}"#)
+                .unwrap();
+        let c = with_extra(&nri_row, &nri, &s).unwrap();
+        assert_eq!((c.model.encoder_hidden, c.train.patience), (128, Some(9)));
+        // A supervised row with the profile's supervised_encoder_dropout owns the dropout; an
+        // unsupervised row (the model's own dropout) does not.
+        let sup = ModelSpec::new(ModelKind::NriRnn, true, 2, 10);
+        let e = r#"{"model": {"encoder_dropout": 0.1}}"#;
+        refused(&sup, e, "model.encoder_dropout", &mut s);
+        s.extra = serde_json::from_str(e).unwrap();
+        assert!(with_extra(&nri_row, &nri, &s).is_ok());
     }
 }

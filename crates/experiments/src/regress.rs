@@ -254,19 +254,24 @@ pub fn claims(res: &RunResults) -> Vec<Claim> {
             },
         });
     };
-    let (a, b, c) = (
-        get(&hold, t0, 5, mse),
-        get(&hold, t0, 10, mse),
-        get(&hold, t0, h, mse),
-    );
+    // MSE_5, MSE_10 and MSE_h, each once (h = 10 is one of them; an h below 10 leaves the
+    // claim without its MSE_10, so it is skipped).
+    let mut ks = vec![5, 10];
+    if h > 10 {
+        ks.push(h);
+    }
+    let names: Vec<String> = ks.iter().map(|k| format!("MSE_{k}")).collect();
+    let values: Option<Vec<f64>> = ks.iter().map(|&k| get(&hold, t0, k, mse)).collect();
     push(
         format!(
-            "data/metric sanity: hold-last error grows with the horizon on Testset 0 (MSE_5 < MSE_10 < MSE_{h})"
+            "data/metric sanity: hold-last error grows with the horizon on Testset 0 ({})",
+            names.join(" < ")
         ),
         true,
-        a.zip(b)
-            .zip(c)
-            .map(|((a, b), c)| (a < b && b < c, format!("{a:.3e} < {b:.3e} < {c:.3e}"))),
+        values.map(|v| {
+            let shown: Vec<String> = v.iter().map(|x| format!("{x:.3e}")).collect();
+            (v.windows(2).all(|w| w[0] < w[1]), shown.join(" < "))
+        }),
     );
     let f1 = get(&rnn(true), t0, ps, sup_f1);
     push(

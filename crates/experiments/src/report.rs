@@ -51,6 +51,29 @@ pub enum Entry {
     },
 }
 
+/// A cell's seed as the report's other sections name it (the index `k`), with the training
+/// seed `seed_base + k` when `seed_base` is not 0.
+fn seed_shown(index: usize, seed: u64) -> String {
+    if u64::try_from(index) == Ok(seed) {
+        index.to_string()
+    } else {
+        format!("{index} (training seed {seed})")
+    }
+}
+
+/// The short status of a missing value shown in the tables: `not run` and `failed` without
+/// their (long) reasons, listed in the report's own sections; other reasons (`not planned`,
+/// `not defined`) as they are.
+fn missing_status(reason: &str) -> String {
+    if reason.starts_with("not run") {
+        "not run".into()
+    } else if reason.starts_with("failed") {
+        "failed".into()
+    } else {
+        reason.to_string()
+    }
+}
+
 impl Entry {
     fn text(s: impl Into<String>) -> Self {
         Entry::Text { text: s.into() }
@@ -66,15 +89,7 @@ impl Entry {
             Entry::Thesis { value } => sci(*value),
             Entry::Count { value } => value.to_string(),
             Entry::Text { text } => text.clone(),
-            Entry::Missing { reason } => {
-                if reason.starts_with("not run") {
-                    "— (not run)".into()
-                } else if reason.starts_with("failed") {
-                    "— (failed)".into()
-                } else {
-                    format!("— ({reason})")
-                }
-            }
+            Entry::Missing { reason } => format!("— ({})", missing_status(reason)),
         }
     }
 
@@ -129,6 +144,9 @@ impl Table {
         s
     }
 
+    /// The table as CSV: a stat column is followed by its std and seed-count columns; a missing
+    /// value is written as its status (`not run`, `failed`, `not planned`, `not defined`, …;
+    /// the reasons are in `report.md` and the JSON).
     fn csv(&self) -> String {
         let stat_col: Vec<bool> = (0..self.columns.len())
             .map(|c| {
@@ -165,7 +183,9 @@ impl Table {
                     Entry::Thesis { value } => (format!("{value:e}"), String::new(), String::new()),
                     Entry::Count { value } => (value.to_string(), String::new(), String::new()),
                     Entry::Text { text } => (text.clone(), String::new(), String::new()),
-                    Entry::Missing { .. } => ("not run".into(), String::new(), String::new()),
+                    Entry::Missing { reason } => {
+                        (missing_status(reason), String::new(), String::new())
+                    }
                 };
                 cells.push(q(&v));
                 if stat_col.get(c).copied().unwrap_or(false) {
@@ -790,7 +810,7 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
         let _ = writeln!(md, "## Rows not run\n");
         let _ = writeln!(
             md,
-            "These rows appear in the tables as `— (not run: …)`. No numbers were produced or substituted for them.\n"
+            "These rows appear in the tables as `— (not run)`, for the reasons below. No numbers were produced or substituted for them.\n"
         );
         for (label, reason, seeds) in &not_run {
             let seeds: Vec<String> = seeds.iter().map(ToString::to_string).collect();
@@ -864,7 +884,7 @@ pub fn write(res: &RunResults, dir: &Path) -> Result<PathBuf> {
                 md,
                 "| {} | {} | {} | {} | {} | {} | {:.1} |",
                 c.spec.label(),
-                c.seed,
+                seed_shown(c.seed_index, c.seed),
                 c.params.unwrap_or(0),
                 f.epochs_done,
                 f.best_epoch.map_or("—".into(), |e| (e + 1).to_string()),
@@ -897,4 +917,66 @@ pub fn ran(res: &RunResults, kind: ModelKind) -> bool {
     res.cells
         .iter()
         .any(|c| c.spec.kind == kind && c.status == CellStatus::Done)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_values_keep_their_status_in_markdown_and_csv() {
+        let missing = |r: &str| Entry::Missing { reason: r.into() };
+        let t = Table {
+            id: "t".into(),
+            title: "T".into(),
+            columns: vec!["model".into(), "MSE_10".into()],
+            rows: vec![
+                vec![
+                    Entry::text("a"),
+                    Entry::Stat {
+                        mean: 1.5e-4,
+                        std: Some(1e-5),
+                        n: 2,
+                    },
+                ],
+                vec![Entry::text("b"), missing("not run: not started yet")],
+                vec![
+                    Entry::text("c"),
+                    missing("failed: out of memory, at epoch 3"),
+                ],
+                vec![Entry::text("d"), missing("not defined")],
+                vec![Entry::text("e"), missing("not planned")],
+            ],
+            notes: Vec::new(),
+        };
+        let csv = t.csv();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], "model,MSE_10,MSE_10 std,MSE_10 seeds");
+        assert_eq!(lines[1], "a,1.5e-4,1e-5,2");
+        assert_eq!(
+            &lines[2..],
+            [
+                "b,not run,,",
+                "c,failed,,",
+                "d,not defined,,",
+                "e,not planned,,"
+            ]
+        );
+        let md = t.markdown();
+        for s in [
+            "— (not run)",
+            "— (failed)",
+            "— (not defined)",
+            "— (not planned)",
+        ] {
+            assert!(md.contains(s), "{md}");
+        }
+        assert!(!md.contains("out of memory"), "{md}");
+    }
+
+    #[test]
+    fn seeds_are_named_by_index_with_the_training_seed_when_offset() {
+        assert_eq!(seed_shown(2, 2), "2");
+        assert_eq!(seed_shown(0, 100), "0 (training seed 100)");
+    }
 }

@@ -965,12 +965,19 @@ fn summary_line(cell: &CellResult, done: usize, total: usize) -> String {
     }
 }
 
-/// The ground-truth graph of the first sample of `ds` (positions in mm).
+/// The ground-truth graph of the first sample of `ds` (positions in mm); `None` when the set
+/// has no sample, no graph, or fewer frames than the frame drawn (a data set shorter than the
+/// profile's windows: its cells fail with that error, and the report is still written).
 fn truth_graph(ds: &smg_data::Dataset, spec: &WindowSpec) -> Option<eval::GraphExample> {
     let d = ds.dims();
+    let frame = spec
+        .encoder
+        .map_or(spec.context.checked_sub(1), |r| r.end().checked_sub(1))?;
+    if d.samples == 0 || frame >= d.frames {
+        return None;
+    }
     let m = ds.sample_edges(0)?;
     let truth = smg_metrics::matrix_to_edges(m, 1, d.nodes).ok()?;
-    let frame = spec.encoder.map_or(spec.context - 1, |r| r.end() - 1);
     let mut pos: Vec<f32> = (0..d.nodes)
         .flat_map(|n| ds.state_at(0, frame, n).to_vec())
         .collect();

@@ -477,6 +477,20 @@ fn table_6_2_has_the_per_sample_f1_and_mse_k_is_not_clamped() {
             "{b:?} -> {a:?}"
         );
     }
+    // Evaluations of exactly 10 steps: the sanity claim compares MSE_5 with MSE_10 once (it
+    // asserted MSE_10 < MSE_10 and always failed).
+    let mut ten = res.clone();
+    ten.profile.protocol.eval_horizon = 10;
+    for c in &mut ten.cells {
+        for m in c.evals.values_mut() {
+            m.horizon = 10;
+            m.steps.per_step.truncate(10);
+        }
+    }
+    let (full, cut) = (&regress::claims(&res)[0], &regress::claims(&ten)[0]);
+    assert_eq!(full.status, ClaimStatus::Pass, "{full:?}");
+    assert_eq!(cut.status, ClaimStatus::Pass, "{cut:?}");
+    assert!(cut.claim.ends_with("(MSE_5 < MSE_10)"), "{cut:?}");
 }
 
 #[test]
@@ -906,4 +920,30 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
         }
     }
     out
+}
+
+#[test]
+fn data_shorter_than_the_profile_fails_its_cells_and_still_reports() {
+    // 8 frames per sample where the profile's windows need context 10 + 10 steps: every cell
+    // fails with that error, and the report (with Fig. 6.5's ground-truth graph drawn from
+    // frame 9) is still written instead of panicking.
+    let dir = tempfile::tempdir().unwrap();
+    let p = profile(20);
+    let tests: BTreeMap<String, _> = TEST_SETS
+        .iter()
+        .map(|t| (t.to_string(), synthetic::hand_like(2, 8, 1).unwrap()))
+        .collect();
+    let d = SuiteData::from_sets(
+        "short".into(),
+        &p.data,
+        synthetic::hand_like(4, 8, 0).unwrap(),
+        tests,
+    )
+    .unwrap();
+    let res = runner::run_with_data(&p, &d, &opts(dir.path())).unwrap();
+    assert!(res.truth_graph.is_none());
+    assert_eq!(res.work.failed, res.cells.len(), "{:?}", res.cells);
+    let md =
+        std::fs::read_to_string(report::write(&res, &dir.path().join("unit")).unwrap()).unwrap();
+    assert!(md.contains("## Failed cells"), "{md}");
 }

@@ -25,6 +25,7 @@ pub fn linear_cfg(c: usize, a: usize, residual: bool) -> LinearConfig {
             stride: 7,
             first_start: 0,
             max_per_sample: None,
+            first_prediction: None,
         },
         ..LinearConfig::default()
     }
