@@ -131,9 +131,9 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             };
             let r = train_step(&b).context("train-step benchmark")?;
             if a.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                outln!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                println!(
+                outln!(
                     "{} ({} decoder context + {} predicted frames): median {:.1} ms per step (min {:.1} ms), {:.1} GFLOP per step, {:.1} GFLOP/s, {} parameters, tape {:.0} MiB{}",
                     match a.model {
                         BenchModel::NriRnn => "nri-rnn",

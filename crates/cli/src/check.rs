@@ -160,11 +160,14 @@ pub fn run(cmd: CheckCommand) -> Result<()> {
             })
             .context("springs check")?;
             if a.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                outln!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                println!(
+                outln!(
                     "edge accuracy {:.4} (best labelling {:.4}) after {} epochs in {:.0} s",
-                    r.edge_accuracy, r.edge_accuracy_perm, r.training.epochs_done, r.seconds
+                    r.edge_accuracy,
+                    r.edge_accuracy_perm,
+                    r.training.epochs_done,
+                    r.seconds
                 );
             }
             if !r.passed {

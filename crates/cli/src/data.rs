@@ -243,7 +243,7 @@ fn inspect(a: &InspectArgs) -> Result<()> {
         }
         (None, None) => bail!("give a .smg file or --npy-dir"),
     };
-    print!("{}", report(&path, &ds, a.per_sample));
+    out!("{}", report(&path, &ds, a.per_sample));
     Ok(())
 }
 
@@ -306,7 +306,7 @@ fn import(a: &ImportNpyArgs) -> Result<()> {
     ds.save(&a.out)
         .with_context(|| format!("cannot write {}", a.out.display()))?;
     let d = ds.dims();
-    println!(
+    outln!(
         "wrote {} ({} samples × {} frames × {} nodes, state {}, actions {})",
         a.out.display(),
         d.samples,
@@ -374,7 +374,7 @@ fn export(a: &ExportNpyArgs) -> Result<()> {
     let written = export_npy(&ds, &a.dir, &split, &a.suffix, &opts)
         .with_context(|| format!("cannot export {} to {}", a.input.display(), a.dir.display()))?;
     for p in written {
-        println!("wrote {}", p.display());
+        outln!("wrote {}", p.display());
     }
     Ok(())
 }
@@ -404,9 +404,14 @@ fn springs(a: &SpringsArgs) -> Result<()> {
         .suffix
         .clone()
         .unwrap_or_else(|| format!("_springs{}", a.balls));
-    println!(
+    outln!(
         "springs: {cfg:?}; seed {}; train {} / valid {} / test {} samples; {} / {} steps",
-        a.seed, a.train, a.valid, a.test, a.length, a.length_test
+        a.seed,
+        a.train,
+        a.valid,
+        a.test,
+        a.length,
+        a.length_test
     );
     if a.train == 0 && matches!(a.format, FormatArg::Smg | FormatArg::Both) {
         bail!(
@@ -440,7 +445,7 @@ fn springs(a: &SpringsArgs) -> Result<()> {
             let written = export_npy(&ds, &a.out, split.name(), &suffix, &NpyExport::default())
                 .with_context(|| format!("cannot write the {} split", split.name()))?;
             for p in written {
-                println!("wrote {}", p.display());
+                outln!("wrote {}", p.display());
             }
         }
         if matches!(a.format, FormatArg::Smg | FormatArg::Both) {
@@ -458,7 +463,7 @@ fn springs(a: &SpringsArgs) -> Result<()> {
             let path = a.out.join(format!("{}{suffix}.smg", split.name()));
             ds.save(&path)
                 .with_context(|| format!("cannot write {}", path.display()))?;
-            println!("wrote {}", path.display());
+            outln!("wrote {}", path.display());
         }
     }
     Ok(())

@@ -120,22 +120,22 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         o.insert("edge_permutation".into(), serde_json::json!(e.permutation));
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
-    println!("{} windows, {} steps", m.windows, m.horizon);
+    outln!("{} windows, {} steps", m.windows, m.horizon);
     for &k in &ks {
-        println!("MSE_{k:<3} {:.4e}", m.mse_k(k)?);
+        outln!("MSE_{k:<3} {:.4e}", m.mse_k(k)?);
     }
     if let Some(d) = dist {
-        println!("MSE_dist,{} {d:.4e}", m.horizon);
+        outln!("MSE_dist,{} {d:.4e}", m.horizon);
     }
     if let (Some(u), Some(v)) = (&unit, original) {
-        println!("MSE_{} [{u}²] {v:.4}", m.horizon);
+        outln!("MSE_{} [{u}²] {v:.4}", m.horizon);
     }
     if let Some(e) = &m.edges {
         let f = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.4}"));
-        println!(
+        outln!(
             "edges (K = {}): accuracy {}  F1 {} (per-sample mean {})  | best permutation {:?}: \
              accuracy {}  F1 {}",
             e.num_types,

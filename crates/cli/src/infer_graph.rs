@@ -89,7 +89,7 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
         }
     }
     if a.json {
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "sample": a.sample, "nodes": n, "edge_types": k,
@@ -97,7 +97,7 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
             }))?
         );
     } else {
-        println!(
+        outln!(
             "most probable edge type, receiver i (rows) × sender j (columns); - : an absent node:"
         );
         for (i, row) in matrix.iter().enumerate() {
@@ -110,7 +110,7 @@ pub fn run(a: InferGraphArgs) -> anyhow::Result<()> {
                     Some(t) => t.to_string(),
                 })
                 .collect();
-            println!("{i:>3}  {}", cells.join(" "));
+            outln!("{i:>3}  {}", cells.join(" "));
         }
     }
     Ok(())

@@ -5,6 +5,9 @@
 //! module below, add a variant to [`Command`] and one arm to the `match` in `main`.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+#[macro_use]
+mod stdout;
+
 mod bench;
 mod check;
 mod checks;

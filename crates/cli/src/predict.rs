@@ -7,7 +7,8 @@ use clap::Args;
 use smg_experiments::standalone;
 
 /// Roll a trained model out HORIZON steps after the context window starting at frame START
-/// of one sample, and print (or write) the predicted and true states in the data's units.
+/// of one sample, and print (or write) the predicted and true states in the data's original
+/// units (a --data file stored normalised is denormalised first).
 ///
 /// The model sees the context frames START … START + context − 1 (its own burn-in out of
 /// them) and the known actions; output rows: step, frame, node, present, predicted state…,
@@ -125,7 +126,7 @@ pub fn run(a: PredictArgs) -> anyhow::Result<()> {
     match &a.out {
         Some(p) => smg_experiments::store::write_atomic(p, text.as_bytes())
             .with_context(|| format!("writing {}", p.display()))?,
-        None => print!("{text}"),
+        None => out!("{text}"),
     }
     Ok(())
 }

@@ -96,7 +96,7 @@ fn suite(a: &SimulateArgs) -> Result<()> {
     if let Some(s) = a.seed {
         cfg.seed = s;
     }
-    println!(
+    outln!(
         "smg simulate --suite thesis: seed {}, {} frames × {} steps of {} ms, materials {}",
         cfg.seed,
         cfg.timing.frames,
@@ -117,13 +117,13 @@ fn suite(a: &SimulateArgs) -> Result<()> {
     })
     .with_context(|| format!("generating the thesis suite into {}", a.out.display()))?;
     pb.finish_and_clear();
-    println!(
+    outln!(
         "simulated {total} trajectories in {:.2} s; the full configuration is in {}",
         start.elapsed().as_secs_f64(),
         a.out.join("suite.json").display()
     );
     for p in written {
-        println!("wrote {}", p.display());
+        outln!("wrote {}", p.display());
     }
     Ok(())
 }
@@ -134,7 +134,7 @@ fn custom(a: &SimulateArgs, path: &std::path::Path) -> Result<()> {
     if let Some(s) = a.seed {
         run.suite.seed = s;
     }
-    println!(
+    outln!(
         "smg simulate --config {}: slots {:?}, E {:?} kPa, ν {:?}, motion {}, {} samples, seed {}",
         path.display(),
         run.slots,
@@ -150,7 +150,7 @@ fn custom(a: &SimulateArgs, path: &std::path::Path) -> Result<()> {
     pb.finish_and_clear();
     ds.save(&a.out)
         .with_context(|| format!("writing {}", a.out.display()))?;
-    println!("wrote {}", a.out.display());
+    outln!("wrote {}", a.out.display());
     Ok(())
 }
 
@@ -209,7 +209,7 @@ fn plot(a: &SimulateArgs) -> Result<()> {
     // Drawn in memory and written whole: an error leaves no partial file behind.
     smg_experiments::store::write_atomic(&a.out, svg.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
-    println!("wrote {}", a.out.display());
+    outln!("wrote {}", a.out.display());
     Ok(())
 }
 

@@ -45,12 +45,12 @@ impl ModelArg {
 
 /// Train a forward model on a data set file and write it to a directory.
 ///
-/// The files are `.smg` data sets (written by `smg simulate`, `smg data springs`, or imported
-/// from NumPy with `smg data import-npy`), in original or normalised units: the normalisation
-/// is fitted on the training file (unless it carries one) and stored with the model. Defaults
-/// are the thesis' settings. Training checkpoints every epoch into DIR/model/train.ckpt; rerun
-/// the same command to resume an interrupted training (a larger --epochs continues it). The
-/// settings and the data files' checksums are kept in DIR/smg-train-request.json: a rerun with
+/// The files are `.smg` data sets (written by `smg simulate`, `smg data springs --format smg`,
+/// or imported from NumPy with `smg data import-npy`), in original or normalised units: the
+/// normalisation is fitted on the training file (unless it carries one) and stored with the
+/// model. Defaults are the thesis' settings. Training checkpoints every epoch into
+/// DIR/model/train.ckpt; rerun the same command to resume an interrupted training (a larger
+/// --epochs continues it). The settings and the data files' checksums are kept in DIR/smg-train-request.json: a rerun with
 /// other settings or other data is refused rather than mixed into the saved training.
 ///
 /// The training-loop flags (--hidden, --epochs, --batch-size, --lr, --patience, --seed) do not
@@ -222,8 +222,30 @@ fn validate(a: &TrainArgs) -> anyhow::Result<()> {
             if ignored.len() == 1 { "it" } else { "them" }
         );
     }
-    if !kind.is_nri() && (a.supervised || a.edge_types != 2) {
-        bail!("--supervised and --edge-types apply to nri-mlp and nri-rnn only");
+    if !kind.is_nri() {
+        // Given at all (as the flags above), not only with a value other than the default:
+        // `--edge-types 2` for an MLP is as much a mistake as `--edge-types 3`.
+        let given = |id: &str| a.given.iter().any(|g| g == id);
+        let nri_only: Vec<&str> = [
+            ("supervised", "--supervised", a.supervised),
+            ("edge_types", "--edge-types", a.edge_types != 2),
+        ]
+        .iter()
+        .filter(|&&(id, _, set)| set || given(id))
+        .map(|&(_, flag, _)| flag)
+        .collect();
+        if !nri_only.is_empty() {
+            bail!(
+                "{} {} to nri-mlp and nri-rnn only, not --model {}",
+                nri_only.join(" and "),
+                if nri_only.len() == 1 {
+                    "applies"
+                } else {
+                    "apply"
+                },
+                kind.name()
+            );
+        }
     }
     if let Some(n) = a.encoder_frames {
         if !kind.is_nri() {
@@ -642,7 +664,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         }
     })
     .with_context(|| format!("training {}", a.model.kind().name()))?;
-    println!(
+    outln!(
         "{}: {} parameters, {} epochs (best: epoch {}), {:.1} s → {}",
         rec.spec.label(),
         rec.params,

@@ -322,3 +322,49 @@ fn an_output_that_would_replace_an_input_is_refused() {
         "{err}"
     );
 }
+
+#[test]
+fn a_closed_output_pipe_ends_the_output_without_a_panic() {
+    // `smg data inspect --per-sample … | head -c 100`: the report (≈ 140 KiB, more than a
+    // pipe holds) meets a closed pipe; print! panicked there with exit status 101.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&[
+        "data",
+        "springs",
+        "--train",
+        "4000",
+        "--valid",
+        "1",
+        "--test",
+        "1",
+        "--length",
+        "200",
+        "--length-test",
+        "200",
+        "--format",
+        "smg",
+        "--quiet",
+        "--out",
+        s(d),
+    ]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_smg"))
+        .args([
+            "data",
+            "inspect",
+            "--per-sample",
+            s(&d.join("train_springs5.smg")),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut head = [0u8; 100];
+    std::io::Read::read_exact(child.stdout.as_mut().unwrap(), &mut head).unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(String::from_utf8_lossy(&head).starts_with("file"));
+}

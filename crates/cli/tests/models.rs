@@ -400,6 +400,14 @@ fn options_are_checked_by_name_and_a_resumed_training_must_match() {
     // context of a model without an encoder.
     let e = err(&["--context", "10", "--encoder-frames", "5"]);
     assert!(e.contains("nri-mlp and nri-rnn only"), "{e}");
+    // --edge-types and --supervised are refused when given, also at their default values.
+    let e = err(&["--context", "10", "--edge-types", "2"]);
+    assert!(
+        e.contains("--edge-types applies to nri-mlp and nri-rnn only"),
+        "{e}"
+    );
+    let e = err(&["--context", "10", "--supervised", "--edge-types", "3"]);
+    assert!(e.contains("--supervised and --edge-types apply"), "{e}");
     assert!(
         !lin.exists(),
         "a refused training must leave nothing behind"

@@ -539,6 +539,9 @@ fn write_float(path: &Path, shape: [u64; 4], float: NpyFloat, values: &[f64]) ->
 /// Exports a data set (in its current units) as one split in the NRI/SMG layout and returns
 /// the paths written (`vel` is not written for [`VelExport::None`], `edges` only if known).
 /// Metadata and normalisation statistics are not part of the `.npy` layout and are dropped.
+/// A `vel_` or `edges_` file of the same split and suffix that this export would not rewrite
+/// is an error ([`DataError::Npy`] naming it), before anything is written: an import would
+/// read it back together with the new `loc_` file.
 pub fn export_npy(
     ds: &Dataset,
     dir: &Path,
@@ -594,6 +597,30 @@ pub fn export_npy(
         }
         out
     };
+    // A vel_ or edges_ file of this split left by an earlier export, which this one does not
+    // rewrite, would be read back with the new loc_ file as one data set (another set's
+    // actions or graph, silently): refused before anything is written.
+    let stale = [
+        (
+            matches!(vel, VelExport::None | VelExport::Auto),
+            &paths.vel,
+            "this export writes no vel_ file (no actions or velocities are exported)",
+        ),
+        (
+            ds.edges().is_none(),
+            &paths.edges,
+            "this export writes no edges_ file (the data set has no graph)",
+        ),
+    ];
+    if let Some((_, path, why)) = stale.iter().find(|(skipped, p, _)| *skipped && p.exists()) {
+        return Err(DataError::Npy {
+            path: path.to_path_buf(),
+            message: format!(
+                "exists (from an earlier export?) and {why}; an import of split `{split}` would \
+                 combine it with the new files: remove it or export to another directory"
+            ),
+        });
+    }
     fs::create_dir_all(dir).map_err(|cause| DataError::Io {
         action: "creating directory",
         path: dir.to_path_buf(),
@@ -782,6 +809,35 @@ mod tests {
             vel.data[((3 + 2) * 2 + 1) * 3 + 2],
             f64::from(ds.state_at(1, 2, 2)[3])
         );
+    }
+
+    #[test]
+    fn an_export_refuses_to_leave_an_earlier_vel_file_beside_its_loc_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let ds = hand_like();
+        export_npy(&ds, dir.path(), "x", "", &NpyExport::default()).unwrap();
+        let loc = dir.path().join("loc_x.npy");
+        let before = std::fs::read(&loc).unwrap();
+        // Re-exported without its actions: the old vel_ file would be imported with it.
+        let none = NpyExport {
+            vel: VelExport::None,
+            ..NpyExport::default()
+        };
+        let e = export_npy(&ds, dir.path(), "x", "", &none)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("vel_x.npy") && e.contains("writes no vel_ file"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&loc).unwrap(), before, "nothing written");
+        // Without the old file the export goes ahead.
+        std::fs::remove_file(dir.path().join("vel_x.npy")).unwrap();
+        let written = export_npy(&ds, dir.path(), "x", "", &none).unwrap();
+        assert_eq!(written, vec![loc, dir.path().join("edges_x.npy")]);
+        // Another split's files are not in the way.
+        export_npy(&ds, dir.path(), "y", "", &NpyExport::default()).unwrap();
+        export_npy(&ds, dir.path(), "x", "", &none).unwrap();
     }
 
     #[test]
