@@ -26,8 +26,12 @@ pub enum Entry {
         mean: f64,
         /// Sample standard deviation (`None` for one seed).
         std: Option<f64>,
-        /// Seeds.
+        /// Seeds the mean is over (those that finished).
         n: usize,
+        /// Seeds planned for the row (`n` or more; 0, in JSON written before this field, for
+        /// unknown): a row over fewer seeds than planned says so in `report.md`.
+        #[serde(default)]
+        planned: usize,
     },
     /// A value reported by the thesis.
     Thesis {
@@ -81,11 +85,24 @@ impl Entry {
 
     fn markdown(&self) -> String {
         match self {
-            Entry::Stat { mean, std, n } => match std {
-                Some(s) => format!("{} ± {s:.1e}", sci(*mean)),
-                None if *n == 1 => format!("{} (1 seed)", sci(*mean)),
-                None => sci(*mean),
-            },
+            Entry::Stat {
+                mean,
+                std,
+                n,
+                planned,
+            } => {
+                let seeds = if planned > n {
+                    format!(" ({n} of {planned} seeds)")
+                } else if *n == 1 {
+                    " (1 seed)".into()
+                } else {
+                    String::new()
+                };
+                match std {
+                    Some(s) => format!("{} ± {s:.1e}{seeds}", sci(*mean)),
+                    None => format!("{}{seeds}", sci(*mean)),
+                }
+            }
             Entry::Thesis { value } => sci(*value),
             Entry::Count { value } => value.to_string(),
             Entry::Text { text } => text.clone(),
@@ -175,7 +192,7 @@ impl Table {
             let mut cells = Vec::new();
             for (c, e) in r.iter().enumerate() {
                 let (v, std, n) = match e {
-                    Entry::Stat { mean, std, n } => (
+                    Entry::Stat { mean, std, n, .. } => (
                         format!("{mean:e}"),
                         std.map(|s| format!("{s:e}")).unwrap_or_default(),
                         n.to_string(),
@@ -257,6 +274,7 @@ fn metric(
             mean: s.mean,
             std: s.std,
             n: s.n,
+            planned: cells.len(),
         },
         Err(_) => Entry::Missing {
             reason: reason.unwrap_or_else(|| "not defined".into()),
@@ -937,6 +955,7 @@ mod tests {
                         mean: 1.5e-4,
                         std: Some(1e-5),
                         n: 2,
+                        planned: 2,
                     },
                 ],
                 vec![Entry::text("b"), missing("not run: not started yet")],
@@ -972,6 +991,36 @@ mod tests {
             assert!(md.contains(s), "{md}");
         }
         assert!(!md.contains("out of memory"), "{md}");
+    }
+
+    #[test]
+    fn a_row_over_fewer_seeds_than_planned_says_so() {
+        let stat = |std, n, planned| Entry::Stat {
+            mean: 2.5e-4,
+            std,
+            n,
+            planned,
+        };
+        assert_eq!(stat(Some(1e-5), 3, 3).markdown(), "2.500e-4 ± 1.0e-5");
+        assert_eq!(
+            stat(Some(1e-5), 2, 3).markdown(),
+            "2.500e-4 ± 1.0e-5 (2 of 3 seeds)"
+        );
+        assert_eq!(stat(None, 1, 3).markdown(), "2.500e-4 (1 of 3 seeds)");
+        assert_eq!(stat(None, 1, 1).markdown(), "2.500e-4 (1 seed)");
+        // Tables written before `planned` existed read back as "unknown".
+        let old: Entry =
+            serde_json::from_str(r#"{"kind": "stat", "mean": 1.0, "std": null, "n": 2}"#).unwrap();
+        assert_eq!(old, stat_of(1.0, None, 2, 0));
+    }
+
+    fn stat_of(mean: f64, std: Option<f64>, n: usize, planned: usize) -> Entry {
+        Entry::Stat {
+            mean,
+            std,
+            n,
+            planned,
+        }
     }
 
     #[test]
