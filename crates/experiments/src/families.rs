@@ -15,7 +15,8 @@
 //! Training is driven one epoch per call (`max_epochs_this_run = 1`) and resumed from the
 //! family's checkpoint in the cell directory, which both draws the per-training progress bar
 //! and makes an interrupted training continue exactly where it stopped (smg-nn's resume is
-//! bit-identical).
+//! bit-identical). LINEAR's optional refinement runs in one call (each call repeats the
+//! closed-form fit and ridge search); it is checkpointed every epoch all the same.
 
 use std::path::Path;
 
@@ -447,8 +448,16 @@ pub fn fit(req: &FitRequest<'_>) -> Result<(Box<dyn TrainedModel>, FitSummary)> 
     match req.spec.kind {
         ModelKind::Linear => {
             let cfg = linear_config(req, s)?;
+            // Every call of LinearModel::fit solves the normal equations and scores every
+            // ridge on the validation roll-out before it resumes the optional refinement, so a
+            // refinement driven one epoch per call repeated that search every epoch: it runs
+            // in one call (still checkpointed every epoch, so an interrupted one resumes).
+            let whole = FitOptions {
+                max_epochs_this_run: None,
+                ..opts.clone()
+            };
             let (out, rep) = epochs!(
-                LinearModel::fit(req.train, req.valid, &cfg, &opts),
+                LinearModel::fit(req.train, req.valid, &cfg, &whole),
                 |o: &smg_baselines::Trained<LinearModel>| o.report.train.clone()
             );
             Ok((

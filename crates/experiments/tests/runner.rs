@@ -7,6 +7,7 @@ use std::path::Path;
 use smg_experiments::data::{SuiteData, TEST_SETS};
 use smg_experiments::experiments::Experiment;
 use smg_experiments::profile::Profile;
+use smg_experiments::registry::ModelKind;
 use smg_experiments::regress::{self, ClaimStatus, Fixture, Tolerances};
 use smg_experiments::runner::{self, CellStatus, RunOptions};
 use smg_experiments::{ExpError, report, synthetic};
@@ -946,4 +947,58 @@ fn data_shorter_than_the_profile_fails_its_cells_and_still_reports() {
     let md =
         std::fs::read_to_string(report::write(&res, &dir.path().join("unit")).unwrap()).unwrap();
     assert!(md.contains("## Failed cells"), "{md}");
+}
+
+#[test]
+fn linear_with_a_refinement_trains_all_its_epochs_through_the_suite() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = Profile::from_toml(
+        r#"
+name = "unit"
+seeds = 1
+[data]
+valid_every = 4
+[protocol]
+context = 10
+encoder_frames = 10
+train_stride = 10
+eval_stride = 20
+eval_horizon = 12
+eval_batch = 7
+prediction_steps = 10
+prediction_step_sweep = [10]
+edge_type_sweep = [2]
+[models.linear]
+hidden = 4
+epochs = 1
+batch_size = 8
+lr = 1e-3
+extra = { refine = { epochs = 3, batch_size = 8, lr = 1e-3, patience = 10 } }
+"#,
+        Path::new("unit.toml"),
+    )
+    .unwrap();
+    let o = RunOptions {
+        only: vec![Experiment::Baseline],
+        ..opts(dir.path())
+    };
+    let res = runner::run_with_data(&p, &data(&p), &o).unwrap();
+    let lin = res
+        .cells
+        .iter()
+        .find(|c| c.spec.kind == ModelKind::Linear)
+        .unwrap();
+    assert_eq!(lin.status, CellStatus::Done, "{lin:?}");
+    let fit = lin.fit.as_ref().unwrap();
+    assert_eq!(fit.epochs_done, 3, "{fit:?}");
+    assert!(fit.best_valid.is_some_and(f64::is_finite), "{fit:?}");
+    // A second run reuses the cell.
+    let again = runner::run_with_data(&p, &data(&p), &o).unwrap();
+    assert_eq!(again.work.trained, 0);
+    let lin2 = again
+        .cells
+        .iter()
+        .find(|c| c.spec.kind == ModelKind::Linear)
+        .unwrap();
+    assert_eq!(lin2.evals, lin.evals);
 }
