@@ -13,8 +13,12 @@
 //! machine, so a checkpoint of a later epoch is simply further along. Neither command ever
 //! replaces a file with one that is behind it: a finished cell wins over a training one, a
 //! later epoch over an earlier one, and whatever the destination has ahead is kept (and
-//! named). `save` removes archived cells whose key the current code and profile supersede
-//! (same model and seed, another key); cells outside the current plan are kept and listed.
+//! named). `save --prune` removes archived cells whose key the current code and profile
+//! supersede (same model and seed, another key; without `--prune` they are listed); cells
+//! outside the current plan are kept and listed. A `save --only …` (a part of the profile's
+//! experiments) adds and updates records but removes none, nor an archived `model/` the
+//! rest of the profile's evaluations need. A damaged archived copy is replaced by a local one
+//! that reads, or named; the archive may not overlap the run's directory.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -285,9 +289,19 @@ fn cell_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// The deepest directory level a cell directory may have (`model/` and its files need 2).
 const MAX_DEPTH: usize = 8;
 
+/// Whether `name` is the temporary file of an atomic write (`.<name>.tmp-<pid>-<n>`, see
+/// `smg_data::write_atomic`).
+fn is_atomic_temp(name: &str) -> bool {
+    name.starts_with('.') && name.contains(".tmp-")
+}
+
 /// Makes `dst` hold exactly `files` of `src` (relative paths): copies each atomically and
-/// removes everything else in `dst` but temporary files (of a write in flight there).
-fn mirror(src: &Path, dst: &Path, files: &[PathBuf]) -> anyhow::Result<()> {
+/// removes everything else in `dst` but dot files and `.tmp` files (a write in flight
+/// there). In the archive (`archive_side`), which nothing writes into but `save`, the
+/// temporary files of atomic writes are removed too: one there was cut off by a kill (and
+/// would be committed). In a run directory they are left alone: the pinned binary of a long
+/// run takes no lock.
+fn mirror(src: &Path, dst: &Path, files: &[PathBuf], archive_side: bool) -> anyhow::Result<()> {
     for f in files {
         copy_atomic(&src.join(f), &dst.join(f))?;
     }
@@ -297,7 +311,8 @@ fn mirror(src: &Path, dst: &Path, files: &[PathBuf]) -> anyhow::Result<()> {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        if !keep.contains(&f) && !name.starts_with('.') && !name.ends_with(".tmp") {
+        let other = !name.starts_with('.') && !name.ends_with(".tmp");
+        if !keep.contains(&f) && (other || archive_side && is_atomic_temp(&name)) {
             let p = dst.join(&f);
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
         }
@@ -354,6 +369,15 @@ fn remove_empty_dirs(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How [`carry`] treats a cell: `authority` — the source's records are the runner's current
+/// verdict of a finished cell (see [`carry`]); `archive_side` — the destination is the archive
+/// (see [`mirror`]).
+#[derive(Debug, Clone, Copy)]
+struct Carry {
+    authority: bool,
+    archive_side: bool,
+}
+
 /// Copies the cell `rel` (its `files`, relative to the cell directory) from `src` to `dst`
 /// if `src` is further along, and says what it did. When both are finished and `authority`
 /// (the source's records are the runner's current ones), the destination is made to hold
@@ -364,19 +388,29 @@ fn carry(
     rel: &Path,
     label: &str,
     files: &[PathBuf],
-    authority: bool,
+    mode: Carry,
     s: &mut Summary,
 ) -> anyhow::Result<()> {
+    let Carry {
+        authority,
+        archive_side,
+    } = mode;
     let (from, to) = (src.join(rel), dst.join(rel));
     let have = if from.is_dir() {
         progress(&from)?
     } else {
         Progress::Nothing
     };
-    let there = if to.is_dir() {
-        progress(&to)?
+    // A damaged destination (a truncated checkpoint, a Git LFS pointer, a broken record)
+    // is replaced by a source that reads; with nothing to replace it by, it is the error.
+    let (there, damaged) = if to.is_dir() {
+        match progress(&to) {
+            Ok(p) => (p, None),
+            Err(e) if have != Progress::Nothing => (Progress::Nothing, Some(e)),
+            Err(e) => return Err(e),
+        }
     } else {
-        Progress::Nothing
+        (Progress::Nothing, None)
     };
     if have == Progress::Nothing && there == Progress::Nothing {
         return Ok(());
@@ -401,7 +435,7 @@ fn carry(
         if same {
             s.kept.push(format!("{label}: {there}, up to date"));
         } else {
-            mirror(&from, &to, files)?;
+            mirror(&from, &to, files, archive_side)?;
             s.copied.push(format!("{label}: {have}, records updated"));
         }
         return Ok(());
@@ -430,8 +464,13 @@ fn carry(
             .push(format!("{label}: {there} (the source has: {shown})"));
         return Ok(());
     }
-    mirror(&from, &to, files)?;
-    s.copied.push(format!("{label}: {shown}"));
+    mirror(&from, &to, files, archive_side)?;
+    match damaged {
+        Some(e) => s
+            .copied
+            .push(format!("{label}: {shown} (replaced a damaged copy: {e:#})")),
+        None => s.copied.push(format!("{label}: {shown}")),
+    }
     Ok(())
 }
 
@@ -460,19 +499,26 @@ fn seed_of(name: &str) -> Option<&str> {
 /// With `checkpoints == false` only finished cells are carried (records, a few KB each) and
 /// the archive's unfinished cells are left as they are — for a commit in the middle of a run
 /// that should not add megabytes of checkpoints to the history.
+///
+/// `partial`: the plan is a subset of the profile's experiments (`--only`), under which a
+/// cell can be "finished" with fewer evaluations than the whole profile needs (the MLP needs
+/// Testset 0 for Table 6.1 but all five for Fig. 6.4). Such a save then adds and updates
+/// records and never removes any, nor an archived `model/` that the remaining evaluations
+/// need (it carries the local `model/` too, if there is one).
 pub fn save(
     cells: &[PlannedCell],
     run: &Path,
     archive: &Path,
     prune: bool,
     checkpoints: bool,
+    partial: bool,
 ) -> anyhow::Result<Summary> {
     let mut s = Summary::default();
     for c in cells {
         if !checkpoints && c.state == State::Unfinished {
             continue;
         }
-        if let Err(e) = save_cell(c, run, archive, &mut s) {
+        if let Err(e) = save_cell(c, run, archive, partial, &mut s) {
             s.errors.push(format!("{}: {e:#}", c.label));
         }
     }
@@ -481,10 +527,20 @@ pub fn save(
     Ok(s)
 }
 
-fn save_cell(c: &PlannedCell, run: &Path, archive: &Path, s: &mut Summary) -> anyhow::Result<()> {
+fn save_cell(
+    c: &PlannedCell,
+    run: &Path,
+    archive: &Path,
+    partial: bool,
+    s: &mut Summary,
+) -> anyhow::Result<()> {
     let from = run.join(&c.rel);
     if !from.is_dir() {
-        return carry(run, archive, &c.rel, &c.label, &[], false, s);
+        let mode = Carry {
+            authority: false,
+            archive_side: true,
+        };
+        return carry(run, archive, &c.rel, &c.label, &[], mode, s);
     }
     let all = cell_files(&from)?;
     // The runner's own verdict decides "finished" (every evaluation it needs stored under
@@ -492,21 +548,27 @@ fn save_cell(c: &PlannedCell, run: &Path, archive: &Path, s: &mut Summary) -> an
     // everywhere keeps its model too, so the next machine can evaluate it; one in
     // training carries its checkpoint.
     let files: Vec<PathBuf> = match c.state {
-        State::Finished => all
+        State::Finished if !partial => all
             .into_iter()
             .filter(|f| f.parent() == Some(Path::new("")))
             .collect(),
+        State::Finished => all,
         State::Unfinished if from.join("trained.json").is_file() => all,
         State::Unfinished => all
             .into_iter()
             .filter(|f| f == Path::new("cell.json") || f.starts_with("model"))
             .collect(),
     };
-    let finished = c.state == State::Finished;
-    carry(run, archive, &c.rel, &c.label, &files, finished, s)?;
+    // Finished under the whole profile's plan: the local records are the runner's verdict.
+    let authority = c.state == State::Finished && !partial;
+    let mode = Carry {
+        authority,
+        archive_side: true,
+    };
+    carry(run, archive, &c.rel, &c.label, &files, mode, s)?;
     // A finished cell needs no model: drop one an earlier save carried mid-training.
     let stale_model = archive.join(&c.rel).join("model");
-    if finished && stale_model.is_dir() {
+    if authority && stale_model.is_dir() {
         std::fs::remove_dir_all(&stale_model)
             .with_context(|| format!("removing {}", stale_model.display()))?;
     }
@@ -570,16 +632,20 @@ fn prune_and_list(
     for c in cells {
         let dir = archive.join(&c.rel);
         let at = if dir.is_dir() {
-            progress(&dir)?
+            // one damaged cell (named in the errors too) does not cost the others their
+            // summary, manifest and report
+            progress(&dir).map_err(|e| format!("unreadable: {e:#}"))
         } else {
-            Progress::Nothing
+            Ok(Progress::Nothing)
         };
         // A trained cell archived with its model still awaits evaluations (as `status`
         // reports it); only one holding its records alone is finished.
-        let at = if at == Progress::Finished && dir.join("model").is_dir() {
-            "trained, evaluations pending".to_string()
-        } else {
-            at.to_string()
+        let at = match at {
+            Ok(Progress::Finished) if dir.join("model").is_dir() => {
+                "trained, evaluations pending".to_string()
+            }
+            Ok(at) => at.to_string(),
+            Err(unreadable) => unreadable,
         };
         s.archived.push((c.label.clone(), c.rel.clone(), at));
     }
@@ -624,8 +690,13 @@ pub fn restore(archive: &Path, run: &Path) -> anyhow::Result<Summary> {
                 ));
                 continue;
             }
-            let carried = cell_files(&archive.join(&rel))
-                .and_then(|files| carry(archive, run, &rel, &label, &files, false, &mut s));
+            let carried = cell_files(&archive.join(&rel)).and_then(|files| {
+                let mode = Carry {
+                    authority: false,
+                    archive_side: false,
+                };
+                carry(archive, run, &rel, &label, &files, mode, &mut s)
+            });
             if let Err(e) = carried {
                 s.errors.push(format!("{label}: {e:#}"));
             }
@@ -733,6 +804,85 @@ mod tests {
     }
 
     #[test]
+    fn a_save_under_only_keeps_the_records_and_model_the_rest_of_the_profile_needs() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        // The archive's MLP cell was trained by a whole-profile run and awaits evaluations on
+        // Testsets 1-4 (its model kept for them); the local run, under --only baseline, is
+        // finished with Testset 0 alone.
+        let mlp = arch.path().join("cells/mlp/seed0-aaaaaaaaaaaaaaaa");
+        write(&mlp.join("cell.json"), "{}");
+        write(&mlp.join("trained.json"), "{\"t\": 1}");
+        write(&mlp.join("eval-testset1.json"), "{\"m\": 2}");
+        write(&mlp.join("model/weights.ckpt"), "weights");
+        let s = save(&cells, run.path(), arch.path(), true, true, true).unwrap();
+        assert!(s.errors.is_empty(), "{:?}", s.errors);
+        let kept = files(&mlp);
+        for f in [
+            "eval-testset0.json",
+            "eval-testset1.json",
+            "model/weights.ckpt",
+            "trained.json",
+        ] {
+            assert!(kept.iter().any(|k| k == f), "{f} lost: {kept:?}");
+        }
+        // A whole-profile save makes it hold the runner's records alone.
+        save(&cells, run.path(), arch.path(), true, true, false).unwrap();
+        assert_eq!(
+            files(&mlp),
+            ["cell.json", "eval-testset0.json", "trained.json"]
+        );
+    }
+
+    #[test]
+    fn a_damaged_archived_cell_is_replaced_or_named_and_the_save_goes_on() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        // The training cell's archived checkpoint arrived as a Git LFS pointer: the local
+        // checkpoint (epoch 5) replaces it.
+        let nri = arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb");
+        write(&nri.join("cell.json"), "{}");
+        write(
+            &nri.join("model/train.ckpt"),
+            "version https://git-lfs.github.com/spec/v1\n",
+        );
+        // The not-started cell's archived copy is damaged too, with nothing local to
+        // replace it: named, and every other cell still saved and listed.
+        let lstm = arch.path().join("cells/lstm/seed0-cccccccccccccccc");
+        write(&lstm.join("model/train.ckpt"), "torn");
+        // The temporary file of a save killed mid-write goes with the copy it was for.
+        write(&nri.join("model/.train.ckpt.tmp-99-0"), "cut off");
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
+        assert!(
+            s.copied
+                .iter()
+                .any(|c| c.starts_with("NRI seed 0") && c.contains("replaced a damaged copy")),
+            "{:?}",
+            s.copied
+        );
+        assert_eq!(
+            std::fs::read(nri.join("model/train.ckpt")).unwrap(),
+            std::fs::read(
+                run.path()
+                    .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt")
+            )
+            .unwrap()
+        );
+        assert_eq!(files(&nri), ["cell.json", "model/train.ckpt"]);
+        assert!(
+            s.errors.iter().any(|e| e.starts_with("LSTM seed 0")),
+            "{:?}",
+            s.errors
+        );
+        let listed: Vec<&str> = s.archived.iter().map(|(_, _, at)| at.as_str()).collect();
+        assert_eq!(s.archived.len(), 3, "{:?}", s.archived);
+        assert!(
+            listed.iter().any(|at| at.starts_with("unreadable")),
+            "{listed:?}"
+        );
+    }
+
+    #[test]
     fn save_carries_records_of_finished_cells_and_checkpoints_of_training_ones() {
         let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let cells = run_dir(run.path());
@@ -750,7 +900,7 @@ mod tests {
                 .join("cells/nri/seed1-ffffffffffffffff/cell.json"),
             "{}",
         );
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert_eq!(
             files(&arch.path().join("cells/mlp/seed0-aaaaaaaaaaaaaaaa")),
             ["cell.json", "eval-testset0.json", "trained.json"]
@@ -804,7 +954,7 @@ mod tests {
                 .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt"),
             9,
         );
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert_eq!(s.archived[1].2, "training, 9 epochs done");
         write(
             &run.path()
@@ -818,7 +968,7 @@ mod tests {
         );
         // Trained and evaluated on one set, the runner still wanting others: archived with
         // its model, and reported as such, not as finished.
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert_eq!(s.archived[1].2, "trained, evaluations pending");
         // ... and so is what was copied (it said "finished")
         assert!(
@@ -835,7 +985,7 @@ mod tests {
         );
         let mut finished = cells.clone();
         finished[1].state = State::Finished;
-        let s = save(&finished, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&finished, run.path(), arch.path(), true, true, false).unwrap();
         assert_eq!(s.archived[1].2, "finished");
         assert_eq!(
             files(&arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb")),
@@ -860,7 +1010,7 @@ mod tests {
                 .join("cells/lstm/seed0-cccccccccccccccc/trained.json"),
             "{}",
         );
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert_eq!(
             checkpoint_epoch(
                 &arch
@@ -915,7 +1065,7 @@ mod tests {
         let cells = run_dir(run.path());
         // saving reads a run while it trains: no lock needed, none refused
         let running = smg_experiments::store::DirLock::acquire(run.path()).unwrap();
-        save(&cells, run.path(), arch.path(), true, true).unwrap();
+        save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         drop(running);
         let held = smg_experiments::store::DirLock::acquire(busy.path()).unwrap();
         let e = format!("{:#}", restore(arch.path(), busy.path()).unwrap_err());
@@ -933,7 +1083,7 @@ mod tests {
             tempfile::tempdir().unwrap(),
         );
         let cells = run_dir(run.path());
-        save(&cells, run.path(), arch.path(), true, true).unwrap();
+        save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         let s = restore(arch.path(), fresh.path()).unwrap();
         assert_eq!(s.copied.len(), 2);
         for rel in [
@@ -958,7 +1108,7 @@ mod tests {
                 .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset1.json"),
             "{\"m\": 2}",
         );
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert!(s.copied[0].contains("records updated"), "{:?}", s.copied);
         assert!(
             arch.path()
@@ -971,12 +1121,12 @@ mod tests {
     fn save_makes_finished_records_current_restore_only_adds_and_temporaries_survive() {
         let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let cells = run_dir(run.path());
-        save(&cells, run.path(), arch.path(), false, true).unwrap();
+        save(&cells, run.path(), arch.path(), false, true, false).unwrap();
         let rec = "cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset0.json";
         // A re-evaluated record (another evaluation key, same cell directory) replaces the
         // archived one on save: the runner vouched for the local records.
         write(&run.path().join(rec), "{\"m\": 3}");
-        save(&cells, run.path(), arch.path(), false, true).unwrap();
+        save(&cells, run.path(), arch.path(), false, true, false).unwrap();
         assert_eq!(
             std::fs::read_to_string(arch.path().join(rec)).unwrap(),
             self::rec("{\"m\": 3}")
@@ -1007,7 +1157,7 @@ mod tests {
         // Without --prune a superseded cell is listed, not removed.
         let old = arch.path().join("cells/mlp/seed0-1111111111111111");
         write(&old.join("trained.json"), "{}");
-        let s = save(&cells, run.path(), arch.path(), false, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), false, true, false).unwrap();
         assert!(old.exists());
         assert_eq!(
             s.superseded,
@@ -1032,7 +1182,7 @@ mod tests {
             .path()
             .join("cells/nri/seed0-bbbbbbbbbbbbbbbb/model/train.ckpt");
         ckpt(&archived, 2);
-        let s = save(&cells, run.path(), arch.path(), false, false).unwrap();
+        let s = save(&cells, run.path(), arch.path(), false, false, false).unwrap();
         assert_eq!(s.copied, ["MLP seed 0: finished"]);
         assert_eq!(checkpoint_epoch(&archived).unwrap(), 2);
         assert_eq!(s.archived[1].2, "training, 2 epochs done");
@@ -1050,7 +1200,7 @@ mod tests {
         bytes[last] ^= 0xff;
         std::fs::write(&ck, bytes).unwrap();
         // The damaged cell is named and not carried; the others are carried all the same.
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert_eq!(s.errors.len(), 1, "{:?}", s.errors);
         assert!(
             s.errors[0].starts_with("NRI seed 0: ") && s.errors[0].contains("train.ckpt"),
@@ -1172,7 +1322,7 @@ mod tests {
         let elsewhere = run.path().join("elsewhere");
         std::fs::rename(training.join("model"), &elsewhere).unwrap();
         std::os::unix::fs::symlink(&elsewhere, training.join("model")).unwrap();
-        let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+        let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
         assert!(s.errors.is_empty(), "{:?}", s.errors);
         assert_eq!(s.archived[1].2, "training, 5 epochs done");
         let ck = arch.path().join(&cells[1].rel).join("model/train.ckpt");
@@ -1226,7 +1376,7 @@ mod tests {
                 e.contains("trained.json") && e.contains("not a record of this suite"),
                 "{garbage:?}: {e}"
             );
-            let s = save(&cells, run.path(), arch.path(), true, true).unwrap();
+            let s = save(&cells, run.path(), arch.path(), true, true, false).unwrap();
             assert!(
                 s.errors.len() == 1 && s.errors[0].starts_with("MLP seed 0: "),
                 "{:?}",

@@ -209,6 +209,34 @@ fn resolve(root: &Path, p: &Path) -> PathBuf {
     }
 }
 
+/// `p` with its longest existing ancestor canonicalised (links and `..` resolved), the rest
+/// appended as given.
+fn canonical(p: &Path) -> PathBuf {
+    for base in p.ancestors() {
+        if let Ok(c) = base.canonicalize() {
+            let rest = p.strip_prefix(base).unwrap_or(Path::new(""));
+            return c.join(rest);
+        }
+    }
+    p.to_path_buf()
+}
+
+/// Refuses an archive that is, contains or lies inside the run's directory: `save` would
+/// remove the run's own `model/` directories (and, with `--prune`, its cells of other keys),
+/// and write its report into the running run.
+fn distinct_dirs(archive: &Path, run: &Path) -> anyhow::Result<()> {
+    let (a, r) = (canonical(archive), canonical(run));
+    if a.starts_with(&r) || r.starts_with(&a) {
+        bail!(
+            "--archive {} and the run {} overlap: expected separate directories (the archive \
+             is normally runs/ of the repository, the run --out)",
+            archive.display(),
+            run.display()
+        );
+    }
+    Ok(())
+}
+
 fn load_profile(root: &Path, name: &str) -> anyhow::Result<(Profile, PathBuf)> {
     let as_file = PathBuf::from(name);
     let path = if name.ends_with(".toml") || as_file.components().count() > 1 {
@@ -702,7 +730,10 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             }
             let (res, cells, run) = plan(&p, &root, &cwd, &sel, code)?;
             let to = resolve(&cwd, &archive).join(&res.profile.name);
-            let s = archive::save(&cells, &run, &to, prune, !no_checkpoints)?;
+            distinct_dirs(&to, &run)?;
+            // Under --only a cell can be finished with fewer evaluations than the profile needs.
+            let partial = !sel.only.is_empty();
+            let s = archive::save(&cells, &run, &to, prune, !no_checkpoints, partial)?;
             print_summary(&s);
             let report = report::write(&res, &to).context("writing the report into the archive")?;
             let manifest = serde_json::json!({
@@ -801,6 +832,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             let (p, _) = load_profile(&root, &profile)?;
             let from = resolve(&cwd, &archive).join(&p.name);
             let to = resolve(&cwd, &out).join(&p.name);
+            distinct_dirs(&from, &to)?;
             let s = archive::restore(&from, &to)?;
             print_summary(&s);
             println!(
@@ -1065,6 +1097,20 @@ fn regress_cmd(
         |f| resolve(&cwd, f),
     );
     let existing = read_fixture(&fixture_path, bless)?;
+    // Checked before the run too (a `--profile quick` against the tiny fixture trained for
+    // twenty minutes before it failed on this).
+    if let Some(f) = &existing
+        && !bless
+        && f.profile != p.name
+    {
+        bail!(
+            "{}: blessed with profile `{}`, this run would use `{}` (choose its fixture with \
+             --fixture, or bless one)",
+            fixture_path.display(),
+            f.profile,
+            p.name
+        );
+    }
     let opts = RunOptions {
         out,
         seeds: None,
@@ -1238,6 +1284,24 @@ mod tests {
             "{note}"
         );
         std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn an_archive_overlapping_the_run_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let run = d.path().join("results/paper");
+        std::fs::create_dir_all(&run).unwrap();
+        let e = distinct_dirs(&run, &run).unwrap_err().to_string();
+        assert!(e.contains("overlap"), "{e}");
+        // Also through `..` and inside it, and the other way round.
+        std::fs::create_dir_all(d.path().join("results/x")).unwrap();
+        let dotted = d.path().join("results/x/../paper");
+        assert!(distinct_dirs(&dotted, &run).is_err());
+        assert!(distinct_dirs(&run.join("cells"), &run).is_err());
+        assert!(distinct_dirs(&d.path().join("results"), &run).is_err());
+        // Separate directories, existing or not, pass.
+        assert!(distinct_dirs(&d.path().join("runs/paper"), &run).is_ok());
+        assert!(distinct_dirs(&d.path().join("results/paper2"), &run).is_ok());
     }
 
     #[test]
