@@ -206,7 +206,12 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
     // frame, and the backward pass as many again (measured at the paper sizes: 303 MiB of
     // tape for nri-mlp against 70 activations of 4.3 MiB): one activation alone let a
     // 3000-node step pass and then fail an allocation inside faer (a panic).
-    let activations = 2 * (8 + 2 * b.edge_types as u64 * b.dec_frames as u64);
+    let activations = (b.edge_types as u64)
+        .checked_mul(b.dec_frames as u64)
+        .and_then(|x| x.checked_mul(2))
+        .and_then(|x| x.checked_add(8))
+        .and_then(|x| x.checked_mul(2))
+        .unwrap_or(u64::MAX);
     let step_mib = [
         b.batch,
         b.nodes,
@@ -312,6 +317,8 @@ pub fn train_step(b: &TrainStepBench) -> Result<TrainStepResult, GnnError> {
                 grads.accumulate(id, m);
             }
         }
+        // BatchNorm's running statistics follow shard 0 alone (the training loop merges every
+        // shard's); the work timed is the same.
         sessions[0].apply_updates(&mut store);
         opt.step(&mut store, &grads)?;
         let dt = t0.elapsed().as_secs_f64();

@@ -92,8 +92,12 @@ pub struct NriConfig {
     pub init_seed: u64,
     /// Training mini-batches are split into this many shards computed in parallel (one tape
     /// per shard, gradients combined in shard order). `1` is the reference behaviour; with more
-    /// shards BatchNorm uses per-shard statistics, as PyTorch's `DataParallel`. Results depend
-    /// on this number, never on the thread count.
+    /// shards BatchNorm uses per-shard statistics, as PyTorch's `DataParallel`, and the loss
+    /// is the item-weighted mean of the shards' losses, each normalised by its own present
+    /// nodes (edges for the supervised encoder's cross-entropy): the same as the whole batch's
+    /// when every item has the same number of present nodes (one hand), slightly reweighted
+    /// when hands of different finger counts share a batch. Results depend on this number,
+    /// never on the thread count.
     pub batch_shards: usize,
 }
 

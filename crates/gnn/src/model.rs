@@ -426,6 +426,28 @@ impl Nri {
         if input.nodes() < 2 {
             return Err(unsupported(name, "a graph needs at least 2 nodes".into()));
         }
+        // The encoder and decoder hold a few `width × B·N·(N−1)` matrices at once: an input
+        // of 40,000 nodes (160 KB) asked for terabytes and aborted the process in an
+        // allocation instead of returning an error.
+        let (b, n) = (input.batch() as u64, input.nodes() as u64);
+        let width = self.config.encoder_hidden.max(self.config.decoder_hidden) as u64;
+        let mib = [b, n, n - 1, width, 4 * 4]
+            .iter()
+            .try_fold(1u64, |acc, &x| acc.checked_mul(x))
+            .map_or(u64::MAX, |bytes| bytes >> 20);
+        if let Some(have) = smg_data::memory::total_mib()
+            && mib > have
+        {
+            return Err(unsupported(
+                name,
+                format!(
+                    "a batch of {b} × {} edges at width {width} needs about {mib} MiB of \
+                     activations, more than this machine's {have} MiB (a smaller batch, or \
+                     fewer nodes)",
+                    n.saturating_mul(n - 1)
+                ),
+            ));
+        }
         let enc_frames = input
             .encoder
             .as_ref()

@@ -40,7 +40,10 @@ pub struct NriTrainConfig {
     /// encoder frames, so the encoder then runs once per sample rather than once per window
     /// (with W windows per sample, W times less encoder work; the loss is the same function —
     /// see `EncoderGroups` in the model). The reference NRI trains this way: one encoding per
-    /// trajectory, decoded with teacher forcing restarted every `prediction_steps`.
+    /// trajectory, decoded with teacher forcing restarted every `prediction_steps`. The shared
+    /// encoding needs a deterministic encoder: with encoder dropout
+    /// ([`NriConfig::encoder_dropout_p`] > 0, e.g. the thesis' supervised encoder's 0.5) each
+    /// window is still encoded on its own (its own dropout mask), so only the batching changes.
     pub group_by_sample: bool,
     /// Optimisation (epochs, batch size, Adam, StepLR, early stopping, checkpoint path).
     pub train: TrainConfig,
@@ -287,7 +290,23 @@ fn fit_impl(
     };
     let mut model = Nri::new(cfg.model.clone(), dims)?;
     let mut store = model.store.clone();
-    let arch = model.arch_hash();
+    // A checkpoint holds this training: the model and the windows it trains on (another
+    // context, prediction step, encoder start, window placement or grouping with the same
+    // number of examples resumed silently and mixed two set-ups; smg-nn checks the count).
+    let windows = serde_json::to_string(&(
+        cfg.encoder_start,
+        cfg.context,
+        cfg.prediction_steps,
+        cfg.first_start,
+        cfg.stride,
+        cfg.max_windows_per_sample,
+        cfg.group_by_sample,
+    ))
+    .unwrap_or_default();
+    let arch = smg_nn::architecture_hash(
+        &format!("{:016x} windows {windows}", model.arch_hash()),
+        &model.store,
+    );
     let report = {
         let task = NriTask {
             model: &model,

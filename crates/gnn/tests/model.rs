@@ -493,6 +493,32 @@ fn a_model_whose_config_was_changed_after_building_is_refused() {
 }
 
 #[test]
+fn a_saved_model_with_17_digit_floats_loads_again() {
+    // serde_json without float_roundtrip parsed 0.9452706955539223 one bit off: the loaded
+    // configuration hashed as another architecture and its own weights were refused.
+    let dir = tempfile::tempdir().unwrap();
+    let p0 = 0.945_270_695_553_922_3;
+    let p1 = 0.031_234_567_890_123_45;
+    let cfg = NriConfig {
+        encoder_hidden: 8,
+        decoder_hidden: 8,
+        edge_types: 3,
+        prior: Some(vec![p0, p1, 1.0 - p0 - p1]),
+        tau: 0.512_345_678_901_234_5,
+        ..NriConfig::default()
+    };
+    let dims = NriDims {
+        state_dims: 2,
+        action_dims: 1,
+        encoder_frames: 3,
+    };
+    let model = Nri::new(cfg, dims).unwrap();
+    model.save(dir.path()).unwrap();
+    let back = Nri::load(dir.path()).unwrap();
+    assert_eq!(back.config, model.config);
+}
+
+#[test]
 fn save_and_load_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = NriConfig {
@@ -1127,4 +1153,96 @@ fn temperatures_and_variances_must_be_invertible_in_f32() {
     }
     .validate()
     .unwrap();
+}
+
+/// A checkpoint holds its training's windows too: resuming it with another prediction step or
+/// encoder start (the same number of examples, one window per sample) is refused, where it
+/// continued silently.
+#[test]
+fn a_checkpoint_is_not_resumed_with_other_windows() {
+    let springs = smg_data::springs::SpringsConfig::default();
+    let make =
+        |split| smg_data::springs::generate_springs(&springs, split, 3, 2100, 7, None).unwrap();
+    let (train, valid) = (
+        make(smg_data::springs::SpringsSplit::Train),
+        make(smg_data::springs::SpringsSplit::Valid),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = one_epoch_springs_config(2);
+    cfg.stride = 0;
+    cfg.train.epochs = 3;
+    cfg.train.max_epochs_this_run = Some(1);
+    cfg.train.checkpoint = Some(dir.path().join("nri.ckpt"));
+    let (_, first) = smg_gnn::fit(&train, &valid, &cfg).unwrap();
+    assert_eq!(first.epochs_done, 1);
+    for other in [
+        smg_gnn::NriTrainConfig {
+            prediction_steps: 3,
+            ..cfg.clone()
+        },
+        smg_gnn::NriTrainConfig {
+            encoder_start: 1,
+            ..cfg.clone()
+        },
+    ] {
+        let e = smg_gnn::fit(&train, &valid, &other)
+            .map(|_| ())
+            .unwrap_err();
+        assert!(e.to_string().contains("nri.ckpt"), "{e}");
+    }
+    // The same training resumes.
+    let (_, second) = smg_gnn::fit(&train, &valid, &cfg).unwrap();
+    assert_eq!(second.epochs_done, 2);
+}
+
+/// An input with more nodes than the machine could hold the edge activations of is an error
+/// naming the size, not an aborted allocation (40,000 nodes: 1.6·10⁹ edges).
+#[test]
+fn an_input_too_large_for_memory_is_an_error() {
+    let cfg = NriConfig {
+        encoder_hidden: 8,
+        decoder_hidden: 8,
+        ..NriConfig::default()
+    };
+    let dims = NriDims {
+        state_dims: 1,
+        action_dims: 1,
+        encoder_frames: 1,
+    };
+    let model = Nri::new(cfg, dims).unwrap();
+    let n = 40_000;
+    let state = StateTensor::new(
+        StateShape {
+            batch: 1,
+            frames: 1,
+            nodes: n,
+            dims: 1,
+        },
+        vec![0.0; n],
+    )
+    .unwrap();
+    let actions = || {
+        let shape = ActionShape {
+            batch: 1,
+            frames: 1,
+            dims: 1,
+        };
+        ActionTensor::new(shape, vec![0.0]).unwrap()
+    };
+    let inp = ForecastInput {
+        context: FrameBlock {
+            state,
+            actions: actions(),
+        },
+        step_actions: actions(),
+        mask: vec![true; n],
+        encoder: None,
+        edges: None,
+        units: Units::Normalised,
+    };
+    if smg_data::memory::total_mib().is_some() {
+        let e = model.predict(&inp).unwrap_err().to_string();
+        assert!(e.contains("MiB of activations"), "{e}");
+        assert!(model.infer_graph(&inp).is_err());
+    }
 }
