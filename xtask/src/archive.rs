@@ -90,6 +90,11 @@ pub struct Summary {
     pub superseded: Vec<PathBuf>,
     /// Whether `superseded` were removed.
     pub pruned: bool,
+    /// Superseded cells kept although `prune` was asked for: the archive does not hold their
+    /// replacement (the planned cell of the same model and seed) finished yet — after a profile
+    /// or code change every cell is superseded, and pruning them all at once threw away
+    /// finished work for cells not even started.
+    pub superseded_kept: Vec<PathBuf>,
     /// Cells that could not be carried (e.g. a damaged checkpoint), with the error; the
     /// others were carried all the same.
     pub errors: Vec<String>,
@@ -610,6 +615,24 @@ pub fn other_keys(
     Ok((superseded, unplanned))
 }
 
+/// Whether the archive holds the planned replacement of the superseded cell `rel` (same
+/// model directory and seed) finished: its records alone, readable.
+fn replacement_finished(cells: &[PlannedCell], archive: &Path, rel: &Path) -> bool {
+    let seed = |p: &Path| {
+        p.file_name()
+            .and_then(|n| seed_of(&n.to_string_lossy()).map(str::to_string))
+    };
+    cells
+        .iter()
+        .find(|c| {
+            c.rel.parent() == rel.parent() && seed(&c.rel).is_some() && seed(&c.rel) == seed(rel)
+        })
+        .is_some_and(|c| {
+            let dir = archive.join(&c.rel);
+            !dir.join("model").is_dir() && matches!(progress(&dir), Ok(Progress::Finished))
+        })
+}
+
 fn prune_and_list(
     cells: &[PlannedCell],
     archive: &Path,
@@ -617,13 +640,21 @@ fn prune_and_list(
     s: &mut Summary,
 ) -> anyhow::Result<()> {
     let (superseded, unplanned) = other_keys(cells, archive)?;
+    let mut removable = Vec::new();
+    for rel in superseded {
+        if !prune || replacement_finished(cells, archive, &rel) {
+            removable.push(rel);
+        } else {
+            s.superseded_kept.push(rel);
+        }
+    }
     if prune {
-        for rel in &superseded {
+        for rel in &removable {
             let p = archive.join(rel);
             std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
         }
     }
-    s.superseded.extend(superseded);
+    s.superseded.extend(removable);
     s.unplanned.extend(unplanned);
     let cells_dir = archive.join("cells");
     if cells_dir.is_dir() {
@@ -886,8 +917,16 @@ mod tests {
     fn save_carries_records_of_finished_cells_and_checkpoints_of_training_ones() {
         let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let cells = run_dir(run.path());
-        // An archived cell the plan supersedes (same model and seed, older key), one of
-        // another seed (not in the plan), and a finished cell's leftover model.
+        // Archived cells the plan supersedes (same model and seed, older key) — the MLP's,
+        // whose replacement this save archives finished, and the NRI's, whose replacement is
+        // still training — one of another seed (not in the plan), and a finished cell's
+        // leftover model.
+        write(
+            &arch
+                .path()
+                .join("cells/mlp/seed0-0000000000000000/cell.json"),
+            "{}",
+        );
         write(
             &arch
                 .path()
@@ -913,8 +952,19 @@ mod tests {
         assert!(
             !arch
                 .path()
+                .join("cells/mlp/seed0-0000000000000000")
+                .exists()
+        );
+        // Kept until its replacement is finished: a profile or code change supersedes every
+        // cell at once, and pruning then threw finished work away.
+        assert!(
+            arch.path()
                 .join("cells/nri/seed0-0000000000000000")
                 .exists()
+        );
+        assert_eq!(
+            s.superseded_kept,
+            [PathBuf::from("cells/nri/seed0-0000000000000000")]
         );
         assert!(
             arch.path()
@@ -923,7 +973,7 @@ mod tests {
         );
         assert_eq!(
             s.superseded,
-            [PathBuf::from("cells/nri/seed0-0000000000000000")]
+            [PathBuf::from("cells/mlp/seed0-0000000000000000")]
         );
         assert_eq!(
             s.unplanned,

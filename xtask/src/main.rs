@@ -156,7 +156,8 @@ enum ArchiveCmd {
         #[arg(long, default_value = "runs")]
         archive: PathBuf,
         /// Remove archived cells superseded by the current plan (same model and seed, another
-        /// key: changed code or profile). Without it they are listed and kept.
+        /// key: changed code or profile) whose replacement the archive holds finished. Without
+        /// it, and while the replacement is unfinished, they are listed and kept.
         #[arg(long)]
         prune: bool,
         /// Carry finished cells only and leave the archive's unfinished ones as they are (no
@@ -498,12 +499,18 @@ fn version_of(root: &Path, paths: &[&str], exclude: &[&str]) -> String {
         .flat_map(|l| [l, "\n"])
         .collect();
     let mut v = format!("{:016x}", smg_data_fnv(listing.as_bytes()));
-    let diff = git(root, &with(&["diff", "HEAD"], &spec)).unwrap_or_default();
-    let untracked = git(
-        root,
-        &with(&["ls-files", "--others", "--exclude-standard"], &spec),
-    )
-    .unwrap_or_default();
+    // Either failing (a git that lists the tree but cannot diff it) is no evidence of a
+    // clean tree: the files' own hash then keys the code (edited code took the committed key
+    // and reused the committed code's cells).
+    let (Some(diff), Some(untracked)) = (
+        git(root, &with(&["diff", "HEAD"], &spec)),
+        git(
+            root,
+            &with(&["ls-files", "--others", "--exclude-standard"], &spec),
+        ),
+    ) else {
+        return files_version(root, paths, exclude);
+    };
     if !diff.is_empty() || !untracked.is_empty() {
         let mut bytes = diff.into_bytes();
         for f in untracked.lines() {
@@ -687,6 +694,13 @@ fn print_summary(s: &archive::Summary) {
                 r.display()
             );
         }
+    }
+    for r in &s.superseded_kept {
+        println!(
+            "left     {} (superseded, but its replacement is not archived finished yet; a \
+             later save --prune removes it)",
+            r.display()
+        );
     }
     for r in &s.unplanned {
         println!("left     {} (not in this plan)", r.display());
