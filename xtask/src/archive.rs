@@ -10,7 +10,9 @@
 //! `cargo xtask experiments` command then resumes the run.
 //!
 //! Training is deterministic: the same key and seed go through the same checkpoints on every
-//! machine, so a checkpoint of a later epoch is simply further along. Neither command ever
+//! machine of a CPU type (faer dispatches other kernels on other CPUs, whose roundings
+//! training amplifies), so a checkpoint of a later epoch is simply further along; records of
+//! two trainings of one cell (`trained.json` differs) are never mixed. Neither command ever
 //! replaces a file with one that is behind it: a finished cell wins over a training one, a
 //! later epoch over an earlier one, and whatever the destination has ahead is kept (and
 //! named). `save --prune` removes archived cells whose key the current code and profile
@@ -446,6 +448,16 @@ fn carry(
         return Ok(());
     }
     if have == Progress::Finished && there == Progress::Finished {
+        // Records of two trainings of the same key (two machines: faer's kernels differ
+        // between CPUs, and training amplifies the difference) are not mixed into one cell.
+        let trained = |d: &Path| std::fs::read(d.join("trained.json")).ok();
+        if trained(&from) != trained(&to) {
+            s.kept.push(format!(
+                "{label}: {there}; the source's records are of another training (its \
+                 trained.json differs), not mixed in"
+            ));
+            return Ok(());
+        }
         let missing: Vec<PathBuf> = files
             .iter()
             .filter(|f| !to.join(f).exists())
@@ -1165,6 +1177,32 @@ mod tests {
                 .join("cells/mlp/seed0-aaaaaaaaaaaaaaaa/eval-testset1.json")
                 .exists()
         );
+    }
+
+    #[test]
+    fn records_of_another_training_of_the_cell_are_not_mixed_in() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        run_dir(run.path());
+        // Another machine trained the same cell (another trained.json) and evaluated it on
+        // Testset 1 too: restoring adds none of its records to the local training's.
+        let mlp = "cells/mlp/seed0-aaaaaaaaaaaaaaaa";
+        write(&arch.path().join(mlp).join("cell.json"), "{}");
+        write(&arch.path().join(mlp).join("trained.json"), "{\"t\": 2}");
+        write(
+            &arch.path().join(mlp).join("eval-testset1.json"),
+            "{\"m\": 9}",
+        );
+        let s = restore(arch.path(), run.path()).unwrap();
+        assert!(!run.path().join(mlp).join("eval-testset1.json").exists());
+        assert!(
+            s.kept.iter().any(|k| k.contains("another training")),
+            "{:?}",
+            s.kept
+        );
+        // Of the same training (the same trained.json) the missing record is added.
+        write(&arch.path().join(mlp).join("trained.json"), "{\"t\": 1}");
+        restore(arch.path(), run.path()).unwrap();
+        assert!(run.path().join(mlp).join("eval-testset1.json").exists());
     }
 
     #[test]
