@@ -84,13 +84,15 @@ enum Cmd {
     /// the code (`save`), back into a results directory to resume it (`restore`), or show
     /// how far each cell is (`status`).
     ///
-    /// Typical use for the `paper` profile, which takes days on 2 cores: on a new machine
-    /// `cargo xtask archive restore --profile paper`, then `cargo xtask experiments --profile
-    /// paper`; before the machine goes away stop (or pause) the run, `cargo xtask archive
-    /// save --profile paper` and commit `runs/` (`save` and `status` take the run's own
-    /// `--seeds`/`--only`, e.g. `--seeds 1` for a one-seed run). Neither command replaces
-    /// anything with something behind it (training is deterministic, so a later epoch is
-    /// further along).
+    /// Typical use, for a long run of this checkout's own code (e.g. the `paper` profile,
+    /// days on 2 cores): on a new machine `cargo xtask archive restore --profile paper`, then
+    /// `cargo xtask experiments --profile paper`; before the machine goes away stop (or
+    /// pause) the run, `cargo xtask archive save --profile paper` and commit `runs/` (`save`
+    /// and `status` take the run's own `--seeds`/`--only`, e.g. `--seeds 1` for a one-seed
+    /// run). The archived `paper` run in `runs/paper/` is pinned at another revision: use
+    /// that revision's xtask, as runs/README.md says. Neither command replaces anything with
+    /// something behind it (training is deterministic on one CPU type, so a later epoch is
+    /// further along; records of another training of a cell are not mixed in).
     Archive {
         #[command(subcommand)]
         action: ArchiveCmd,
@@ -142,8 +144,8 @@ struct RunSel {
 enum ArchiveCmd {
     /// Copy into --archive the records of every finished cell and the training checkpoint of
     /// every unfinished one, list archived cells the current code or profile supersede
-    /// (--prune removes them), and write the manifest (archive.json) and the partial report
-    /// there.
+    /// (--prune removes those whose replacement the archive holds finished), and write the
+    /// manifest (archive.json) and the partial report there.
     ///
     /// Reads the run like `experiments --report-only` (the data must be in --out); safe while
     /// the run trains (checkpoints are written atomically), but stop or pause it first to
@@ -811,7 +813,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 println!(
                     "the archive also holds {} cell(s) of these models and seeds under other keys \
                      (other code versions or profile settings; `archive save --prune` removes \
-                     them) and {} outside this plan",
+                     each once its replacement is archived finished) and {} outside this plan",
                     superseded.len(),
                     unplanned.len()
                 );

@@ -55,8 +55,9 @@ impl ModelArg {
 ///
 /// The training-loop flags (--hidden, --epochs, --batch-size, --lr, --patience, --seed) do not
 /// apply to linear (a least-squares fit; its optional refinement is set with --config) and,
-/// with --stride and --config, not to hold-last: given there, they are refused rather than
-/// ignored.
+/// with --stride and --config, not to hold-last; --supervised, --edge-types and
+/// --encoder-frames apply to nri-mlp and nri-rnn only. Given where they do not apply (even at
+/// their default values), they are refused rather than ignored.
 ///
 /// Example: smg train --model nri-rnn --train data/thesis/trainset.smg --valid
 /// data/thesis/testset0.smg --epochs 50 --out runs/nri-rnn
