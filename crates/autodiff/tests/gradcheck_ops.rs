@@ -640,3 +640,131 @@ fn batch_norm_matches_the_unfused_composition() {
         }
     }
 }
+
+/// `op(x)` plus `op` of a later consumer of `x` (`tanh(x)`, recorded after it): the reverse
+/// sweep gives `x` its first gradient through the later consumer, so `op`'s backward takes its
+/// accumulating (`+=`) branch — every op whose first-write and accumulate paths differ.
+#[test]
+fn accumulating_branches() {
+    let twice = |t: &mut Tape<f64>, x: Var, op: &dyn Fn(&mut Tape<f64>, Var) -> Var| {
+        let first = op(t, x);
+        let later = t.tanh(x);
+        let second = op(t, later);
+        t.add(first, second)
+    };
+    for &(r, c) in &[(1, 1), (3, 7), (6, 2)] {
+        check("mul_col_acc", &[(r, c), (r, 1)], -1.0, 1.0, |t, v| {
+            let b = v[1];
+            twice(t, v[0], &|t, a| t.mul_col(a, b))
+        });
+        check("mul_row_acc", &[(r, c), (1, c)], -1.0, 1.0, |t, v| {
+            let b = v[1];
+            twice(t, v[0], &|t, a| t.mul_row(a, b))
+        });
+        check("log_softmax_acc", &[(r, c)], -3.0, 3.0, |t, v| {
+            twice(t, v[0], &|t, a| t.log_softmax(a))
+        });
+        check("sum_features_acc", &[(r, c)], -1.0, 1.0, |t, v| {
+            twice(t, v[0], &|t, a| t.sum_features(a))
+        });
+        check("mean_features_acc", &[(r, c)], -1.0, 1.0, |t, v| {
+            twice(t, v[0], &|t, a| t.mean_features(a))
+        });
+        check("sum_items_acc", &[(r, c)], -1.0, 1.0, |t, v| {
+            twice(t, v[0], &|t, a| t.sum_items(a))
+        });
+        check("mean_items_acc", &[(r, c)], -1.0, 1.0, |t, v| {
+            twice(t, v[0], &|t, a| t.mean_items(a))
+        });
+        check("concat_cols_acc", &[(r, c), (r, 2)], -1.0, 1.0, |t, v| {
+            let b = v[1];
+            twice(t, v[0], &|t, a| t.concat_cols(&[a, b]))
+        });
+    }
+    let idx = [3usize, 0, 0, 2, 3, 3, 1];
+    check("scatter_add_cols_acc", &[(3, 7)], -1.0, 1.0, |t, v| {
+        twice(t, v[0], &|t, a| t.scatter_add_cols(a, &idx, 5))
+    });
+    let mask = [true, false, true, true, false, true, true];
+    for m in [None, Some(&mask[..])] {
+        check(
+            "batch_norm_acc",
+            &[(3, 7), (3, 1), (3, 1)],
+            -1.0,
+            1.0,
+            |t, v| {
+                let (g, b) = (v[1], v[2]);
+                twice(t, v[0], &|t, x| t.batch_norm(x, g, b, m, 1e-5).y)
+            },
+        );
+    }
+    // The LSTM cell's previous cell state (hidden 2, batch 3: gates 8 × 3).
+    check(
+        "lstm_cell_c_prev_acc",
+        &[(8, 3), (8, 3), (8, 1), (8, 1), (2, 3)],
+        -1.0,
+        1.0,
+        |t, v| {
+            let (gi, gh, bi, bh) = (v[0], v[1], v[2], v[3]);
+            twice(t, v[4], &|t, c| {
+                let (h, c2) = t.lstm_cell(gi, gh, bi, bh, c);
+                t.add(h, c2)
+            })
+        },
+    );
+}
+
+/// The fused edge-message op's general arm: biases whose node products take no gradient (a
+/// frozen node product), one bias without the other, and ReLU without biases.
+#[test]
+fn edge_messages_partial_gradients() {
+    let (src, dst) = full_graph(2, 4);
+    let e = src.len();
+    let mut r = rng(97);
+    let ps0 = random_mat(3, 8, -1.0, 1.0, &mut r);
+    let pr0 = random_mat(3, 8, -1.0, 1.0, &mut r);
+    for act in [MessageAct::Tanh, MessageAct::Relu] {
+        // Constant node products, both biases.
+        check(
+            "edge_messages_const_products",
+            &[(3, 1), (2, 3), (2, 1), (1, e)],
+            -1.0,
+            1.0,
+            |t, v| {
+                let ps = t.constant(ps0.clone());
+                let pr = t.constant(pr0.clone());
+                t.edge_messages(
+                    ps,
+                    pr,
+                    Some(v[0]),
+                    v[1],
+                    Some(v[2]),
+                    v[3],
+                    &src,
+                    &dst,
+                    8,
+                    act,
+                )
+            },
+        );
+        // Only the receivers' product is constant, and only the first bias is given.
+        check(
+            "edge_messages_b1_only",
+            &[(3, 8), (3, 1), (2, 3), (1, e)],
+            -1.0,
+            1.0,
+            |t, v| {
+                let pr = t.constant(pr0.clone());
+                t.edge_messages(v[0], pr, Some(v[1]), v[2], None, v[3], &src, &dst, 8, act)
+            },
+        );
+        // Only the second bias, everything else an input.
+        check(
+            "edge_messages_b2_only",
+            &[(3, 8), (3, 8), (2, 3), (2, 1), (1, e)],
+            -1.0,
+            1.0,
+            |t, v| t.edge_messages(v[0], v[1], None, v[2], Some(v[3]), v[4], &src, &dst, 8, act),
+        );
+    }
+}
