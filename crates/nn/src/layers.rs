@@ -302,9 +302,10 @@ impl BatchNorm1d {
             s.queue_update(self.running_var, new_var);
             return out.y;
         }
-        if s.training() && all_masked {
-            // Unchanged statistics, queued all the same: sharded training merges the shards'
-            // updates by position, so every shard must queue the same updates.
+        if s.training() {
+            // No batch statistics (every item masked out, or no items: a shard's input with
+            // no edges): unchanged statistics, queued all the same — sharded training merges
+            // the shards' updates by position, so every shard must queue the same updates.
             let (rm, rv) = (
                 p.value(self.running_mean).clone(),
                 p.value(self.running_var).clone(),

@@ -55,8 +55,11 @@ impl Adam {
     }
 
     fn step(&mut self, store: &mut ParamStore<f32>, grads: &Gradients<f32>) {
-        self.t += 1;
-        let t = self.t as i32;
+        // Saturating: a step count read from a (hand-made) checkpoint near u64::MAX overflowed
+        // (a panic with overflow checks, t = 0 and an infinite step without), and `as i32`
+        // turned counts ≥ 2³¹ negative. Past 2³¹ steps β^t is 0 in f64, the limit anyway.
+        self.t = self.t.saturating_add(1);
+        let t = i32::try_from(self.t).unwrap_or(i32::MAX);
         let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
@@ -394,6 +397,28 @@ mod tests {
             a.step(&mut store, &g);
             assert_eq!(store.value(ParamId(0)), &reference);
             assert_eq!((a.m[0].len(), a.v[0].len()), (6, 6));
+        }
+    }
+
+    #[test]
+    fn adam_step_counts_from_a_damaged_checkpoint_saturate() {
+        // A step count near u64::MAX overflowed (t = 0: infinite step), one of 2³¹ or more
+        // went negative through `as i32` (bias correction −∞: parameters frozen). Both take
+        // the bias-corrected limit β^t = 0, the step of a long-trained Adam.
+        let reference = {
+            let (mut store, g) = problem();
+            let mut a = Adam::new(1e-2);
+            a.t = 100_000;
+            a.step(&mut store, &g);
+            store.value(ParamId(0)).clone()
+        };
+        for t in [u64::MAX, u64::MAX - 1, 1 << 31, u64::from(u32::MAX)] {
+            let (mut store, g) = problem();
+            let mut a = Adam::new(1e-2);
+            a.t = t;
+            a.step(&mut store, &g);
+            let got = store.value(ParamId(0));
+            assert_eq!(got, &reference, "t = {t}");
         }
     }
 

@@ -462,6 +462,22 @@ impl<M: Task + Sync> Stepper<M> for Sharded {
             .map(Session::take_updates)
             .collect();
         if let Some(first) = updates.first() {
+            // By position, so every shard must have queued the same updates (the layers queue
+            // unchanged statistics when a shard has none): a mismatch is refused rather than
+            // mixing one layer's statistics into another's.
+            for (i, ups) in updates.iter().enumerate() {
+                let same = ups.len() == first.len()
+                    && ups.iter().zip(first).all(|((a, _), (b, _))| a == b);
+                if !same {
+                    return Err(NnError::Task(format!(
+                        "batch shard {i} queued {} running-statistics updates, shard 0 {} (or \
+                         for other parameters): every shard's forward pass must queue the same \
+                         updates",
+                        ups.len(),
+                        first.len()
+                    )));
+                }
+            }
             for (u, (id, m0)) in first.iter().enumerate() {
                 let mut acc = faer::Mat::<f32>::zeros(m0.nrows(), m0.ncols());
                 for (i, ups) in updates.iter().enumerate() {
@@ -523,21 +539,28 @@ fn run<M: Task, S: Stepper<M>>(
                 now,
             });
         }
+        // The best model's tensors are restored when training ends; check now that they fit,
+        // rather than after the remaining epochs — and before `store` is changed, so that a
+        // refused checkpoint leaves it as it was.
+        if let Some(t) = &ck.train {
+            checkpoint::restore(&mut store.clone(), &t.best, path)?;
+        }
         checkpoint::restore(store, &ck.tensors, path)?;
         if let Some(o) = ck.optimizer {
             opt = o;
         }
-        if let Some(t) = ck.train {
-            // The best model's tensors are restored when training ends; check now that they
-            // fit, rather than after the remaining epochs.
-            checkpoint::restore(&mut store.clone(), &t.best, path)?;
-            resumed_from = Some(t.epochs_done);
-            // A checkpoint of format 1 or 2 did not record its settings: from now on the
-            // current ones are.
-            state = TrainState {
-                settings: Some(settings),
-                ..t
-            };
+        match ck.train {
+            // Parameters alone (`Checkpoint::of_store`): the best so far are the loaded ones.
+            None => state.best = checkpoint::snapshot(store),
+            Some(t) => {
+                resumed_from = Some(t.epochs_done);
+                // A checkpoint of format 1 or 2 did not record its settings: from now on the
+                // current ones are.
+                state = TrainState {
+                    settings: Some(settings),
+                    ..t
+                };
+            }
         }
     }
 

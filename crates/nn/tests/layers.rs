@@ -378,6 +378,18 @@ fn batchnorm_with_every_item_masked_out_uses_the_running_statistics() {
     let xv = s.tape.constant_from(&x);
     bn.forward(&mut s, &store, xv, Some(&[false, true, false, false]));
     assert_eq!(s.pending_updates(), 2);
+    // No items at all (a shard with no edges), with or without a mask: unchanged statistics,
+    // queued as well (they were not, and the shards' updates no longer lined up).
+    for mask in [None, Some(&[][..])] {
+        s.begin(Mode::Train, 0);
+        let xv = s.tape.constant_from(&faer::Mat::<f64>::zeros(2, 0));
+        bn.forward(&mut s, &store, xv, mask);
+        let ups = s.take_updates();
+        assert_eq!(ups.len(), 2, "mask {mask:?}");
+        for (id, m) in &ups {
+            assert_eq!(m, store.value(*id));
+        }
+    }
 }
 
 #[test]

@@ -936,3 +936,30 @@ fn resuming_from_mutated_checkpoints_trains_or_fails_cleanly() {
         "{resumed} resumed, {refused} refused"
     );
 }
+
+/// A checkpoint whose weights fit but whose best-epoch snapshot does not is refused before
+/// anything is restored: the store keeps its own values (it held the checkpoint's weights
+/// already when the refusal came).
+#[test]
+fn a_refused_checkpoint_leaves_the_store_as_it_was() {
+    let dir = tmpdir("refused");
+    let path = dir.path().join("ck.smgckpt");
+    let mut store = ParamStore::new();
+    let task = Regression::new(&mut store, 5);
+    let arch = architecture_hash("refused", &store);
+    let mut cfg = config(5, Some(path.clone()));
+    cfg.max_epochs_this_run = Some(2);
+    train(&task, &mut store, &cfg, arch).unwrap();
+    let mut ck = Checkpoint::load(&path, arch).unwrap();
+    if let Some(t) = ck.train.as_mut() {
+        t.best.pop();
+    }
+    ck.save(&path, arch).unwrap();
+    let mut fresh = ParamStore::new();
+    let t = Regression::new(&mut fresh, 5);
+    let before: Vec<_> = fresh.ids().map(|id| fresh.value(id).clone()).collect();
+    let e = train(&t, &mut fresh, &cfg, arch).unwrap_err();
+    assert!(e.to_string().contains("ck.smgckpt"), "{e}");
+    let after: Vec<_> = fresh.ids().map(|id| fresh.value(id).clone()).collect();
+    assert_eq!(before, after);
+}
