@@ -2,7 +2,7 @@
 //!
 //! Rust ignores `SIGPIPE`, so `print!` panics ("failed printing to stdout: Broken pipe") once
 //! the reading end of a pipe is closed — `smg predict … | head -3` exited with status 101 and
-//! a panic message. [`write`] (and the `out!`/`outln!` macros over it) ends the output quietly
+//! a panic message. [`write()`] (and the `out!`/`outln!` macros over it) ends the output quietly
 //! instead, as a command killed by `SIGPIPE` would, and reports every other write error.
 
 use std::io::Write;
@@ -19,14 +19,14 @@ pub fn write(text: &str) -> anyhow::Result<()> {
     }
 }
 
-/// `print!` through [`write`], returning its error with `?`.
+/// `print!` through [`write()`], returning its error with `?`.
 macro_rules! out {
     ($($t:tt)*) => {
         $crate::stdout::write(&format!($($t)*))?
     };
 }
 
-/// `println!` through [`write`], returning its error with `?`.
+/// `println!` through [`write()`], returning its error with `?`.
 macro_rules! outln {
     () => {
         $crate::stdout::write("\n")?
