@@ -397,7 +397,13 @@ fn build_version(root: &Path, keyed: &[String]) -> String {
     };
     // The compiler that built this binary, in which the cells train (build.rs): another rustc
     // (or LLVM) may generate other floating-point code.
-    let with_compiler = |t: String| format!("{t}== rustc -vV\n{}\n", env!("SMG_RUSTC_VV"));
+    let with_compiler = |t: String| {
+        format!(
+            "{t}== rustc -vV\n{}\n== codegen\n{}\n",
+            env!("SMG_RUSTC_VV"),
+            env!("SMG_CODEGEN")
+        )
+    };
     let committed = inputs(Some("HEAD")).map(with_compiler);
     let now = with_compiler(inputs(None).unwrap_or_default());
     let mut v = match &committed {
@@ -1406,6 +1412,16 @@ mod tests {
     fn the_build_key_knows_the_compiler_that_built_this_binary() {
         let vv = env!("SMG_RUSTC_VV");
         assert!(vv.starts_with("rustc ") && vv.contains("host: "), "{vv}");
+        // And the code generation: this repository's x86-64-v3 rustflags enable AVX2 and FMA
+        // (on x86-64; the flags reach the key whichever cargo config or RUSTFLAGS set them).
+        let cg = env!("SMG_CODEGEN");
+        assert!(
+            cg.starts_with("rustflags [") && cg.contains("opt-level "),
+            "{cg}"
+        );
+        if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
+            assert!(cg.contains("avx2") && cg.contains("fma"), "{cg}");
+        }
     }
 
     const LOCK: &str = r#"version = 4
