@@ -13,6 +13,12 @@ use crate::store::{Kind, ParamStore};
 /// g ← g + λ·p;  m ← β₁m + (1−β₁)g;  v ← β₂v + (1−β₂)g²
 /// p ← p − (lr / (1−β₁ᵗ)) · m / (√v / √(1−β₂ᵗ) + ε)
 /// ```
+///
+/// `t` counts the optimiser's steps, one for every parameter; PyTorch counts per parameter
+/// the steps in which it had a gradient. The two agree when every parameter gets a gradient in
+/// every step (every model of this workspace: a parameter without one in a step is skipped and
+/// keeps its moments); a parameter that first gets a gradient after many steps takes smaller,
+/// less bias-corrected first steps here than in PyTorch.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Adam {
     /// Learning rate.
