@@ -351,11 +351,55 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
 /// The build's part of the key: the code-generation flags (`.cargo/config.toml`), the root
 /// `Cargo.toml` (workspace dependency versions and features, profiles), the `Cargo.lock`
 /// entries of the keyed crates and of everything they depend on — not the tools' entries, so
-/// a dependency added to this xtask or the `smg` CLI retrains nothing — and the lines of the
-/// tools' manifests that set features (cargo unifies features across the build, so a feature a
-/// tool turns on can change how a keyed crate's dependency is compiled). All as committed at
-/// `HEAD`, plus a `+dirty-…` hash when the working tree differs; and `rustc -vV` of the
-/// compiler that built this binary (recorded by `build.rs`), which is no file of the checkout.
+/// a dependency added to this xtask or the `smg` CLI retrains nothing — and the tools'
+/// manifests' feature settings ([`manifest_features`]; cargo unifies features across the
+/// build, so a feature a tool turns on can change how a keyed crate's dependency is
+/// compiled). All as committed at `HEAD`, plus a `+dirty-…` hash when the working tree
+/// differs; and `rustc -vV` of the compiler that built this binary and the code-generation
+/// settings cargo built it with (recorded by `build.rs`), which are no file of the checkout.
+/// The settings of a (tool's) manifest that select features: its `[features]` table and every
+/// dependency's `features`, `default-features` and `optional`, one sorted line each — parsed,
+/// so a `features = [` list over several lines counts whole (a line filter saw only its first
+/// line). A manifest that does not parse counts whole.
+fn manifest_features(text: &str) -> String {
+    let Ok(doc) = text.parse::<toml::Table>() else {
+        return format!("unparsed\n{text}");
+    };
+    let mut lines = Vec::new();
+    if let Some(f) = doc.get("features") {
+        lines.push(format!("[features] {f}"));
+    }
+    let mut sections: Vec<(String, &toml::Table)> = Vec::new();
+    for kind in ["dependencies", "dev-dependencies", "build-dependencies"] {
+        if let Some(t) = doc.get(kind).and_then(toml::Value::as_table) {
+            sections.push((kind.to_string(), t));
+        }
+    }
+    if let Some(targets) = doc.get("target").and_then(toml::Value::as_table) {
+        for (cfg, t) in targets {
+            for kind in ["dependencies", "dev-dependencies", "build-dependencies"] {
+                if let Some(d) = t.get(kind).and_then(toml::Value::as_table) {
+                    sections.push((format!("target.{cfg}.{kind}"), d));
+                }
+            }
+        }
+    }
+    for (section, deps) in sections {
+        for (name, spec) in deps {
+            let Some(spec) = spec.as_table() else {
+                continue;
+            };
+            for key in ["features", "default-features", "optional"] {
+                if let Some(v) = spec.get(key) {
+                    lines.push(format!("{section}.{name}.{key} = {v}"));
+                }
+            }
+        }
+    }
+    lines.sort();
+    lines.join("\n")
+}
+
 fn build_version(root: &Path, keyed: &[String]) -> String {
     let tools: Vec<String> = std::fs::read_dir(root.join("crates"))
         .map(|d| {
@@ -385,13 +429,8 @@ fn build_version(root: &Path, keyed: &[String]) -> String {
         manifests.push("xtask/Cargo.toml".into());
         manifests.sort();
         for path in manifests {
-            let features: Vec<String> = read(&path)
-                .unwrap_or_default()
-                .lines()
-                .filter(|l| l.contains("features"))
-                .map(|l| l.trim().to_string())
-                .collect();
-            text.push_str(&format!("== {path} features\n{}\n", features.join("\n")));
+            let features = manifest_features(&read(&path).unwrap_or_default());
+            text.push_str(&format!("== {path} features\n{features}\n"));
         }
         Some(text)
     };
@@ -1456,6 +1495,26 @@ dependencies = [
  "smg-nn",
 ]
 "#;
+
+    #[test]
+    fn a_tools_feature_settings_count_whole_and_nothing_else_does() {
+        let one = "[dependencies]\nfaer = { workspace = true, features = [\"std\"] }\nclap.workspace = true\n";
+        let multi = "[dependencies]\nfaer = { workspace = true, features = [\n  \"std\",\n  \"rayon\",\n] }\nclap.workspace = true\n";
+        let (a, b) = (manifest_features(one), manifest_features(multi));
+        assert_ne!(a, b, "the second line of a features list counts");
+        assert!(b.contains("rayon"), "{b}");
+        // Other settings (a new dependency without features, a description) do not.
+        let other = format!("[package]\ndescription = \"x\"\n{one}anyhow = \"1\"\n");
+        assert_eq!(manifest_features(&other), a);
+        // A [features] table, default-features and target dependencies count.
+        let t = "[features]\nfast = [\"smg-gnn/x\"]\n[target.'cfg(unix)'.dependencies]\nlibc = { version = \"0.2\", default-features = false }\n";
+        let f = manifest_features(t);
+        assert!(
+            f.contains("fast") && f.contains("default-features = false"),
+            "{f}"
+        );
+        assert!(manifest_features("not [ toml").starts_with("unparsed"));
+    }
 
     #[test]
     fn the_build_key_follows_the_keyed_crates_dependencies_only() {
