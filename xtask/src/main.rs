@@ -22,6 +22,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 use std::time::Instant;
 
+/// Standard output without a panic when its reader has gone (`cargo xtask archive status |
+/// head`): the `smg` CLI's module, shared.
+#[macro_use]
+#[path = "../../crates/cli/src/stdout.rs"]
+mod stdout;
+
 mod archive;
 
 use anyhow::{Context, bail};
@@ -642,14 +648,14 @@ fn smg_data_fnv(bytes: &[u8]) -> u64 {
 }
 
 fn run(profile: &Profile, path: &Path, opts: &RunOptions) -> anyhow::Result<(RunResults, PathBuf)> {
-    println!("profile {} ({})", profile.name, path.display());
-    println!("{}", profile.to_toml().context("printing the profile")?);
-    println!("git revision: {}", opts.revision);
+    outln!("profile {} ({})", profile.name, path.display());
+    outln!("{}", profile.to_toml().context("printing the profile")?);
+    outln!("git revision: {}", opts.revision);
     let t0 = Instant::now();
     // the report is written under the run's directory lock
     let (res, report) = runner::run_and_report(profile, opts).context("running the experiments")?;
     let w = &res.work;
-    println!(
+    outln!(
         "finished in {:.1} s: {} trained, {} loaded, {} evaluations computed, {} reused, {} cells not run, {} failed",
         t0.elapsed().as_secs_f64(),
         w.trained,
@@ -659,13 +665,13 @@ fn run(profile: &Profile, path: &Path, opts: &RunOptions) -> anyhow::Result<(Run
         w.not_run,
         w.failed
     );
-    println!("report: {}", report.display());
+    outln!("report: {}", report.display());
     if report
         .parent()
         .and_then(Path::file_name)
         .is_some_and(|d| d == runner::PARTIAL_REPORT_DIR)
     {
-        println!(
+        outln!(
             "note: a run holds {} (it writes report.md there when it ends), so this partial \
              report went to {}/",
             opts.out.join(&profile.name).display(),
@@ -703,12 +709,12 @@ fn main() -> ExitCode {
             jobs,
         } => regress_cmd(&profile, bless, out.as_deref(), fixture.as_deref(), jobs),
         Cmd::Archive { action } => archive_cmd(action),
-        Cmd::CodeVersions => {
+        Cmd::CodeVersions => (|| {
             for (k, v) in code_versions(&workspace_root()) {
-                println!("{k:12} {v}");
+                outln!("{k:12} {v}");
             }
             Ok(())
-        }
+        })(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -722,39 +728,40 @@ fn main() -> ExitCode {
     }
 }
 
-fn print_summary(s: &archive::Summary) {
+fn print_summary(s: &archive::Summary) -> anyhow::Result<()> {
     for l in &s.copied {
-        println!("copied   {l}");
+        outln!("copied   {l}");
     }
     for l in &s.kept {
-        println!("kept     {l}");
+        outln!("kept     {l}");
     }
     for r in &s.superseded {
         if s.pruned {
-            println!(
+            outln!(
                 "removed  {} (superseded: same model and seed, another key)",
                 r.display()
             );
         } else {
-            println!(
+            outln!(
                 "left     {} (superseded: same model and seed, another key; --prune removes it)",
                 r.display()
             );
         }
     }
     for r in &s.superseded_kept {
-        println!(
+        outln!(
             "left     {} (superseded, but its replacement is not archived finished yet; a \
              later save --prune removes it)",
             r.display()
         );
     }
     for r in &s.unplanned {
-        println!("left     {} (not in this plan)", r.display());
+        outln!("left     {} (not in this plan)", r.display());
     }
     for e in &s.errors {
-        println!("FAILED   {e}");
+        outln!("FAILED   {e}");
     }
+    Ok(())
 }
 
 fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
@@ -795,7 +802,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             // Under --only a cell can be finished with fewer evaluations than the profile needs.
             let partial = !sel.only.is_empty();
             let s = archive::save(&cells, &run, &to, prune, !no_checkpoints, partial)?;
-            print_summary(&s);
+            print_summary(&s)?;
             let report = report::write(&res, &to).context("writing the report into the archive")?;
             let manifest = serde_json::json!({
                 "profile": res.profile.name,
@@ -813,7 +820,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             smg_experiments::store::write_json(&path, &manifest)
                 .with_context(|| format!("writing {}", path.display()))?;
             let finished = s.archived.iter().filter(|a| a.2 == "finished").count();
-            println!(
+            outln!(
                 "archive {}: {finished} of {} cells finished; report {}",
                 to.display(),
                 s.archived.len(),
@@ -843,9 +850,9 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
                 let there = archive::describe(&arch.join(&c.rel), now, None, c.patience)
                     .unwrap_or_else(|e| format!("unreadable: {e:#}"));
                 finished += usize::from(c.state == archive::State::Finished);
-                println!("{}\n    run:     {here}\n    archive: {there}", c.label);
+                outln!("{}\n    run:     {here}\n    archive: {there}", c.label);
             }
-            println!(
+            outln!(
                 "{}: {finished} of {} cells finished (run {}, archive {})",
                 res.profile.name,
                 cells.len(),
@@ -855,7 +862,7 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             // Archived cells under other keys: why the archive may look empty.
             let (superseded, unplanned) = archive::other_keys(&cells, &arch)?;
             if !superseded.is_empty() || !unplanned.is_empty() {
-                println!(
+                outln!(
                     "the archive also holds {} cell(s) of these models and seeds under other keys \
                      (other code versions or profile settings; `archive save --prune` removes \
                      each once its replacement is archived finished) and {} outside this plan",
@@ -866,14 +873,14 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             let manifest = match read_manifest(&arch.join(archive::MANIFEST)) {
                 Ok(m) => m,
                 Err(e) => {
-                    println!("{e:#}");
+                    outln!("{e:#}");
                     None
                 }
             };
             if let Some(m) = manifest {
                 let differ = differing_code(&m, &res.code);
                 if !differ.is_empty() {
-                    println!(
+                    outln!(
                         "the archive was saved at revision {} with other versions of: {} \
                          (`cargo xtask code-versions`): its cells are another run's, which \
                          this checkout neither continues nor may save over without \
@@ -895,8 +902,8 @@ fn archive_cmd(action: ArchiveCmd) -> anyhow::Result<()> {
             let to = resolve(&cwd, &out).join(&p.name);
             distinct_dirs(&from, &to)?;
             let s = archive::restore(&from, &to)?;
-            print_summary(&s);
-            println!(
+            print_summary(&s)?;
+            outln!(
                 "restored {} cell(s) into {} ({} kept as they were)",
                 s.copied.len(),
                 to.display(),
@@ -1200,7 +1207,7 @@ fn regress_cmd(
         } else {
             "claim (reported only)"
         };
-        println!("{kind} {tag}: {} — {}", c.claim, c.detail);
+        outln!("{kind} {tag}: {} — {}", c.claim, c.detail);
         if c.asserted && c.status == ClaimStatus::Fail {
             failed_claims.push(format!("{} ({})", c.claim, c.detail));
         }
@@ -1215,7 +1222,7 @@ fn regress_cmd(
         };
         f.save(&fixture_path)
             .with_context(|| format!("writing {}", fixture_path.display()))?;
-        println!(
+        outln!(
             "blessed {} metrics into {}",
             f.metrics.len(),
             fixture_path.display()
@@ -1239,7 +1246,7 @@ fn regress_cmd(
                 bad.join("\n  ")
             );
         }
-        println!(
+        outln!(
             "{} metrics match {}",
             f.metrics.len(),
             fixture_path.display()

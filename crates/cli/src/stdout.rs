@@ -20,6 +20,7 @@ pub fn write(text: &str) -> anyhow::Result<()> {
 }
 
 /// `print!` through [`write()`], returning its error with `?`.
+#[allow(unused_macros)] // xtask shares this module and prints whole lines only
 macro_rules! out {
     ($($t:tt)*) => {
         $crate::stdout::write(&format!($($t)*))?
