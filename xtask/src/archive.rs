@@ -409,11 +409,19 @@ fn carry(
         Progress::Nothing
     };
     // A damaged destination (a truncated checkpoint, a Git LFS pointer, a broken record)
-    // is replaced by a source that reads; with nothing to replace it by, it is the error.
+    // is replaced by a source that reads and cannot be behind it: a finished source, or any
+    // source where the destination has no `trained.json` (the damage is in its training
+    // checkpoint). A finished destination with one bad record is the error: its other
+    // records are not thrown away for a source's checkpoint.
     let (there, damaged) = if to.is_dir() {
         match progress(&to) {
             Ok(p) => (p, None),
-            Err(e) if have != Progress::Nothing => (Progress::Nothing, Some(e)),
+            Err(e)
+                if have == Progress::Finished
+                    || have != Progress::Nothing && !to.join("trained.json").is_file() =>
+            {
+                (Progress::Nothing, Some(e))
+            }
             Err(e) => return Err(e),
         }
     } else {
@@ -450,8 +458,7 @@ fn carry(
     if have == Progress::Finished && there == Progress::Finished {
         // Records of two trainings of the same key (two machines: faer's kernels differ
         // between CPUs, and training amplifies the difference) are not mixed into one cell.
-        let trained = |d: &Path| std::fs::read(d.join("trained.json")).ok();
-        if trained(&from) != trained(&to) {
+        if !same_training(&from, &to) {
             s.kept.push(format!(
                 "{label}: {there}; the source's records are of another training (its \
                  trained.json differs), not mixed in"
@@ -495,6 +502,34 @@ fn copy_atomic(from: &Path, to: &Path) -> anyhow::Result<()> {
     let bytes = std::fs::read(from).with_context(|| format!("reading {}", from.display()))?;
     smg_experiments::store::write_atomic(to, &bytes)
         .with_context(|| format!("writing {}", to.display()))
+}
+
+/// Whether the cells `a` and `b` hold the records of the same training: their `trained.json`
+/// equal but for the wall time (`seconds`: the same deterministic training redone, or resumed
+/// from one checkpoint on two machines of a CPU type, takes another time), byte for byte if
+/// either does not parse.
+fn same_training(a: &Path, b: &Path) -> bool {
+    fn without_time(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(m) => {
+                m.remove("seconds");
+                m.values_mut().for_each(without_time);
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(without_time),
+            _ => {}
+        }
+    }
+    let read = |d: &Path| std::fs::read(d.join("trained.json")).ok();
+    let (ra, rb) = (read(a), read(b));
+    let parse = |r: &Option<Vec<u8>>| {
+        let mut v: serde_json::Value = serde_json::from_slice(r.as_deref()?).ok()?;
+        without_time(&mut v);
+        Some(v)
+    };
+    match (parse(&ra), parse(&rb)) {
+        (Some(x), Some(y)) => x == y,
+        _ => ra == rb,
+    }
 }
 
 /// The seed part (`seed<k>`) of a cell directory name `seed<k>-<16 hex digits key>`.
@@ -569,7 +604,15 @@ fn save_cell(
             .into_iter()
             .filter(|f| f.parent() == Some(Path::new("")))
             .collect(),
-        State::Finished => all,
+        // Under --only: the model too (the rest of the profile may need it), unless the
+        // archive holds the cell finished without one (records alone: nothing to evaluate).
+        State::Finished => {
+            let dst = archive.join(&c.rel);
+            let archived_done = dst.join("trained.json").is_file() && !dst.join("model").is_dir();
+            all.into_iter()
+                .filter(|f| !(archived_done && f.starts_with("model")))
+                .collect()
+        }
         State::Unfinished if from.join("trained.json").is_file() => all,
         State::Unfinished => all
             .into_iter()
@@ -1203,6 +1246,55 @@ mod tests {
         write(&arch.path().join(mlp).join("trained.json"), "{\"t\": 1}");
         restore(arch.path(), run.path()).unwrap();
         assert!(run.path().join(mlp).join("eval-testset1.json").exists());
+        // So it is when only the wall time differs: the same training, redone or resumed
+        // elsewhere.
+        let rec = |secs: f64| format!("{{\"fit\": {{\"epochs_done\": 3, \"seconds\": {secs}}}}}");
+        write(&run.path().join(mlp).join("trained.json"), &rec(1.5));
+        write(&arch.path().join(mlp).join("trained.json"), &rec(9.25));
+        write(
+            &arch.path().join(mlp).join("eval-testset2.json"),
+            "{\"m\": 7}",
+        );
+        restore(arch.path(), run.path()).unwrap();
+        assert!(run.path().join(mlp).join("eval-testset2.json").exists());
+    }
+
+    #[test]
+    fn a_finished_cell_with_one_bad_record_is_not_replaced_by_a_checkpoint() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        // The archive holds the NRI cell finished, one of its records damaged; the local
+        // run has it at epoch 5 only.
+        let nri = arch.path().join("cells/nri/seed0-bbbbbbbbbbbbbbbb");
+        write(&nri.join("cell.json"), "{}");
+        write(&nri.join("trained.json"), "{\"t\": 1}");
+        write(&nri.join("eval-testset0.json"), "{\"m\": 1}");
+        std::fs::write(nri.join("eval-testset1.json"), "version https://git-lfs").unwrap();
+        let before = files(&nri);
+        let s = save(&cells, run.path(), arch.path(), false, true, false).unwrap();
+        assert!(
+            s.errors.iter().any(|e| e.starts_with("NRI seed 0")),
+            "{:?}",
+            s.errors
+        );
+        assert_eq!(files(&nri), before, "nothing of the finished cell removed");
+    }
+
+    #[test]
+    fn a_partial_save_adds_no_model_to_a_cell_archived_finished() {
+        let (run, arch) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cells = run_dir(run.path());
+        // A whole-profile save archives the MLP cell as records alone; a later save under
+        // --only (whose local cell keeps its model) leaves it so.
+        save(&cells, run.path(), arch.path(), false, true, false).unwrap();
+        let mlp = arch.path().join("cells/mlp/seed0-aaaaaaaaaaaaaaaa");
+        let records = files(&mlp);
+        assert!(
+            !records.iter().any(|f| f.starts_with("model")),
+            "{records:?}"
+        );
+        save(&cells, run.path(), arch.path(), false, true, true).unwrap();
+        assert_eq!(files(&mlp), records);
     }
 
     #[test]

@@ -363,6 +363,30 @@ fn code_versions(root: &Path) -> BTreeMap<String, String> {
 /// compiled). All as committed at `HEAD`, plus a `+dirty-…` hash when the working tree
 /// differs; and `rustc -vV` of the compiler that built this binary and the code-generation
 /// settings cargo built it with (recorded by `build.rs`), which are no file of the checkout.
+/// The target features this binary was compiled with, as `cfg!` sees them: this code is
+/// recompiled whenever the flags change, so unlike the build script's record (which cargo
+/// need not rerun, e.g. for a `--target` build's flags) it cannot be stale.
+fn compiled_target_features() -> String {
+    let features = [
+        ("sse4.2", cfg!(target_feature = "sse4.2")),
+        ("avx", cfg!(target_feature = "avx")),
+        ("avx2", cfg!(target_feature = "avx2")),
+        ("fma", cfg!(target_feature = "fma")),
+        ("bmi2", cfg!(target_feature = "bmi2")),
+        ("f16c", cfg!(target_feature = "f16c")),
+        ("avx512f", cfg!(target_feature = "avx512f")),
+        ("avx512bw", cfg!(target_feature = "avx512bw")),
+        ("avx512vl", cfg!(target_feature = "avx512vl")),
+        ("neon", cfg!(target_feature = "neon")),
+    ];
+    let on: Vec<&str> = features
+        .iter()
+        .filter(|(_, on)| *on)
+        .map(|(f, _)| *f)
+        .collect();
+    format!("{} {}", std::env::consts::ARCH, on.join(","))
+}
+
 /// The settings of a (tool's) manifest that select features: its `[features]` table and every
 /// dependency's `features`, `default-features` and `optional`, one sorted line each — parsed,
 /// so a `features = [` list over several lines counts whole (a line filter saw only its first
@@ -444,9 +468,10 @@ fn build_version(root: &Path, keyed: &[String]) -> String {
     // (or LLVM) may generate other floating-point code.
     let with_compiler = |t: String| {
         format!(
-            "{t}== rustc -vV\n{}\n== codegen\n{}\n",
+            "{t}== rustc -vV\n{}\n== codegen\n{}\n== compiled target features\n{}\n",
             env!("SMG_RUSTC_VV"),
-            env!("SMG_CODEGEN")
+            env!("SMG_CODEGEN"),
+            compiled_target_features()
         )
     };
     let committed = inputs(Some("HEAD")).map(with_compiler);
@@ -1467,6 +1492,7 @@ mod tests {
         );
         if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
             assert!(cg.contains("avx2") && cg.contains("fma"), "{cg}");
+            assert!(compiled_target_features().contains("avx2"));
         }
     }
 

@@ -81,7 +81,7 @@ fn merge(base: &mut serde_json::Value, extra: &serde_json::Value) {
 /// other rows an extra may set them.
 fn owned_fields(spec: &ModelSpec, settings: &FamilySettings) -> Vec<&'static str> {
     let mut owned = match spec.kind {
-        ModelKind::Linear => vec!["selection.horizon"],
+        ModelKind::Linear => vec!["selection.horizon", "refine.windows.horizon", "refine.seed"],
         ModelKind::Mlp => vec!["train.windows.horizon", "train.seed"],
         ModelKind::Lstm => vec!["train.windows.horizon", "train.seed", "burn_in"],
         ModelKind::NriMlp | ModelKind::NriRnn => vec![
@@ -252,15 +252,29 @@ pub fn baseline_config(req: &FitRequest<'_>) -> Result<serde_json::Value> {
 }
 
 fn linear_config(req: &FitRequest<'_>, s: &FamilySettings) -> Result<LinearConfig> {
+    let windows = smg_baselines::Windows {
+        horizon: req.spec.prediction_steps,
+        stride: req.windows.stride,
+        first_start: 0,
+        max_per_sample: req.windows.max_per_sample,
+        // Every family predicts the same frames, from the protocol's context on.
+        first_prediction: Some(req.windows.context),
+    };
+    // The optional refinement (`extra.refine`, its own training settings otherwise) trains on
+    // the protocol's windows with the row's seed, as every other family does; `extra` may
+    // change the rest of it.
+    let refine = s
+        .extra
+        .get("refine")
+        .is_some_and(|r| !r.is_null())
+        .then(|| smg_baselines::TrainSettings {
+            windows,
+            seed: req.seed,
+            ..smg_baselines::TrainSettings::default()
+        });
     let base = LinearConfig {
-        selection: smg_baselines::Windows {
-            horizon: req.spec.prediction_steps,
-            stride: req.windows.stride,
-            first_start: 0,
-            max_per_sample: req.windows.max_per_sample,
-            // Every family predicts the same frames, from the protocol's context on.
-            first_prediction: Some(req.windows.context),
-        },
+        selection: windows,
+        refine,
         ..LinearConfig::default()
     };
     with_extra(req.spec, &base, s)
@@ -692,9 +706,11 @@ mod tests {
         let nri = smg_gnn::NriTrainConfig::default();
         let mlp = smg_baselines::MlpConfig::default();
         let lstm = smg_baselines::LstmConfig::default();
+        let lin = smg_baselines::LinearConfig::default();
         let refused = |spec: &ModelSpec, extra: &str, field: &str, s: &mut FamilySettings| {
             s.extra = serde_json::from_str(extra).unwrap();
             let e = match spec.kind {
+                ModelKind::Linear => with_extra(spec, &lin, s).map(|_| ()),
                 ModelKind::Mlp => with_extra(spec, &mlp, s).map(|_| ()),
                 ModelKind::Lstm => with_extra(spec, &lstm, s).map(|_| ()),
                 _ => with_extra(spec, &nri, s).map(|_| ()),
@@ -727,6 +743,10 @@ mod tests {
             "train.seed",
             &mut s,
         );
+        let linear = spec(ModelKind::Linear);
+        refused(&linear, r#"{"refine": {"seed": 1}}"#, "refine.seed", &mut s);
+        let e = r#"{"refine": {"windows": {"horizon": 3}}}"#;
+        refused(&linear, e, "refine.windows.horizon", &mut s);
         // A row with its own encoder width and patience (Table 6.3's) owns them ...
         let mut wide = ModelSpec::new(ModelKind::NriRnn, false, 3, 10);
         wide.encoder_hidden = Some(400);
