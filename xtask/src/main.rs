@@ -22,8 +22,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 use std::time::Instant;
 
-/// Standard output without a panic when its reader has gone (`cargo xtask archive status |
-/// head`): the `smg` CLI's module, shared.
+// Standard output without a panic when its reader has gone (`cargo xtask archive status |
+// head`): the `smg` CLI's module, shared (its own docs say more).
 #[macro_use]
 #[path = "../../crates/cli/src/stdout.rs"]
 mod stdout;
