@@ -7,7 +7,7 @@ use std::path::Path;
 
 use indicatif::ProgressBar;
 use serde::Serialize;
-use smg_data::{Dataset, Normalisation};
+use smg_data::{Dataset, Normalisation, SampleMeta};
 use smg_softhand::{ALL_SETS, SetName, SuiteConfig};
 
 use crate::error::{ExpError, Result};
@@ -32,12 +32,64 @@ pub struct SuiteData {
 /// Names of the test sets in report order.
 pub const TEST_SETS: [&str; 5] = ["testset0", "testset1", "testset2", "testset3", "testset4"];
 
-/// `n` indices spread evenly over `0..total` (all of them if `n ≥ total`).
-pub fn spread(total: usize, n: Option<usize>) -> Vec<usize> {
-    match n {
-        Some(n) if n < total => (0..n).map(|i| i * total / n).collect(),
-        _ => (0..total).collect(),
+/// Indices of `n` of the items (all of them if `n` is `None` or at least the item count),
+/// stratified by `keys`: the groups of equal keys share the `n` picks as evenly as their sizes
+/// allow (the groups in order of first appearance take the remainder), and each group's picks
+/// are spread evenly over its members in index order. Returned in ascending order.
+///
+/// The suite's sets interleave their conditions (a Trainset sample's motion family and
+/// material cycle with the index, Testset 0 alternates held-out combinations and the unseen
+/// family), so a plain stride through a set aligned with that cycle and dropped whole
+/// conditions: 40 of Testset 0's 180 samples never held the combination it exists to test.
+///
+/// ```
+/// use smg_experiments::data::stratified;
+/// // Two conditions alternating: a stride of 2 would keep only "a".
+/// let keys = ["a", "b", "a", "b", "a", "b", "a", "b"];
+/// assert_eq!(stratified(&keys, Some(4)), vec![0, 1, 4, 5]);
+/// assert_eq!(stratified(&keys, None), (0..8).collect::<Vec<_>>());
+/// ```
+pub fn stratified<K: Ord>(keys: &[K], n: Option<usize>) -> Vec<usize> {
+    let total = keys.len();
+    let n = match n {
+        Some(n) if n < total => n,
+        _ => return (0..total).collect(),
+    };
+    // Groups in order of first appearance, each with its members in index order.
+    let mut group_of: BTreeMap<&K, usize> = BTreeMap::new();
+    let mut members: Vec<Vec<usize>> = Vec::new();
+    for (i, k) in keys.iter().enumerate() {
+        let g = *group_of.entry(k).or_insert_with(|| {
+            members.push(Vec::new());
+            members.len() - 1
+        });
+        members[g].push(i);
     }
+    // Water-filling: one pick per group with members left, round after round. Ends because
+    // `n < total` picks are available.
+    let mut counts = vec![0usize; members.len()];
+    let mut left = n;
+    while left > 0 {
+        for (c, m) in counts.iter_mut().zip(&members) {
+            if left > 0 && *c < m.len() {
+                *c += 1;
+                left -= 1;
+            }
+        }
+    }
+    let mut out: Vec<usize> = members
+        .iter()
+        .zip(&counts)
+        .flat_map(|(m, &c)| (0..c).map(move |i| m[i * m.len() / c]))
+        .collect();
+    out.sort_unstable();
+    out
+}
+
+/// The stratification key of a sample: its motion family and material (the conditions the
+/// test sets are built from), as in its metadata.
+fn condition(meta: &SampleMeta) -> (&str, &str) {
+    (meta.motion.as_str(), meta.material.as_str())
 }
 
 #[derive(Serialize)]
@@ -143,14 +195,28 @@ impl SuiteData {
                 n,
             ));
         }
-        let kept = spread(trainset.samples(), profile.train_samples);
-        let is_valid = |i: usize| i % profile.valid_every == profile.valid_every - 1;
+        if profile.valid_every == 0 {
+            return Err(ExpError::config("data.valid_every", "at least 1", 0));
+        }
+        let train_keys: Vec<_> = trainset.meta().iter().map(condition).collect();
+        let kept = stratified(&train_keys, profile.train_samples);
+        // Validation: ⌊kept / valid_every⌋ samples, stratified in the same way (every
+        // `valid_every`-th kept sample aligned with the conditions' cycle as well: with 9
+        // conditions and valid_every = 6 it held 3 of them).
+        let kept_keys: Vec<_> = kept.iter().map(|&i| train_keys[i]).collect();
+        let is_valid = {
+            let mut v = vec![false; kept.len()];
+            for p in stratified(&kept_keys, Some(kept.len() / profile.valid_every)) {
+                v[p] = true;
+            }
+            v
+        };
         let valid_idx: Vec<usize> = (0..kept.len())
-            .filter(|&i| is_valid(i))
+            .filter(|&i| is_valid[i])
             .map(|i| kept[i])
             .collect();
         let train_idx: Vec<usize> = (0..kept.len())
-            .filter(|&i| !is_valid(i))
+            .filter(|&i| !is_valid[i])
             .map(|i| kept[i])
             .collect();
         if valid_idx.is_empty() || train_idx.is_empty() {
@@ -170,7 +236,8 @@ impl SuiteData {
         let train = train.to_normalised()?;
         let mut out = BTreeMap::new();
         for (name, ds) in tests {
-            let idx = spread(ds.samples(), profile.test_samples);
+            let keys: Vec<_> = ds.meta().iter().map(condition).collect();
+            let idx = stratified(&keys, profile.test_samples);
             out.insert(name, norm(ds.select(&idx)?)?);
         }
         Ok(Self {
@@ -207,9 +274,75 @@ mod tests {
     use super::*;
 
     #[test]
-    fn spread_is_even_and_complete() {
-        assert_eq!(spread(10, Some(5)), vec![0, 2, 4, 6, 8]);
-        assert_eq!(spread(3, Some(5)), vec![0, 1, 2]);
-        assert_eq!(spread(4, None), vec![0, 1, 2, 3]);
+    fn stratified_is_even_and_complete() {
+        // One group: an even spread.
+        assert_eq!(stratified(&[0; 10], Some(5)), vec![0, 2, 4, 6, 8]);
+        assert_eq!(stratified(&[0; 3], Some(5)), vec![0, 1, 2]);
+        assert_eq!(stratified(&[0; 4], None), vec![0, 1, 2, 3]);
+        assert_eq!(stratified(&[0; 4], Some(0)), Vec::<usize>::new());
+        // A small group gives its unused share to the others.
+        let keys = [1, 2, 2, 2, 2, 2, 2, 2];
+        assert_eq!(stratified(&keys, Some(4)), vec![0, 1, 3, 5]);
+        // The remainder goes to the groups that appear first.
+        assert_eq!(stratified(&[7, 3, 5, 7, 3, 5], Some(2)), vec![0, 1]);
+    }
+
+    /// Every (motion family, material) condition of each suite set survives the subsampling
+    /// of the `quick` and `tiny` profiles, in the test sets, the training subset and its
+    /// validation split. (A stride through the sets dropped Testset 0's sincoscube × M2 at 40
+    /// and 24 samples, left Testset 2 with one material at 40 and tiny's validation split
+    /// with 3 of the 9 training conditions.)
+    #[test]
+    fn subsampling_keeps_every_condition_of_the_suite() {
+        use smg_softhand::suite::plan;
+        use std::collections::BTreeSet;
+        let conditions = |set: SetName| -> Vec<(&'static str, usize)> {
+            plan(set)
+                .iter()
+                .map(|p| (p.family.name(), p.material))
+                .collect()
+        };
+        let distinct = |keys: &[(&'static str, usize)], idx: &[usize]| -> BTreeSet<_> {
+            idx.iter().map(|&i| keys[i]).collect()
+        };
+        for set in ALL_SETS {
+            let keys = conditions(set);
+            let all = distinct(&keys, &(0..keys.len()).collect::<Vec<_>>());
+            let sizes: &[usize] = if set == SetName::Trainset {
+                &[120, 60]
+            } else {
+                &[40, 24]
+            };
+            for &n in sizes {
+                let kept = stratified(&keys, Some(n));
+                assert_eq!(kept.len(), n.min(keys.len()));
+                assert_eq!(distinct(&keys, &kept), all, "{set:?} at {n} samples");
+                // No condition holds more than one pick above another's (all are large).
+                let mut per = BTreeMap::new();
+                for &i in &kept {
+                    *per.entry(keys[i]).or_insert(0usize) += 1;
+                }
+                let (lo, hi) = (per.values().min(), per.values().max());
+                assert!(
+                    hi.zip(lo).is_some_and(|(h, l)| h - l <= 1),
+                    "{set:?}: {per:?}"
+                );
+                if set == SetName::Trainset {
+                    for valid_every in [6, 10] {
+                        let kept_keys: Vec<_> = kept.iter().map(|&i| keys[i]).collect();
+                        let count = kept.len() / valid_every;
+                        let v = stratified(&kept_keys, Some(count));
+                        let v: Vec<usize> = v.iter().map(|&p| kept[p]).collect();
+                        let got = distinct(&keys, &v);
+                        // Every condition, or as many as there are validation samples.
+                        if count >= all.len() {
+                            assert_eq!(got, all, "validation of {n}/{valid_every}");
+                        } else {
+                            assert_eq!(got.len(), count, "validation of {n}/{valid_every}");
+                        }
+                    }
+                }
+            }
+        }
     }
 }
