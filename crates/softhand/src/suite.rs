@@ -41,6 +41,10 @@ use crate::necklace::{Configuration, configurations};
 
 /// Purpose id of the per-trajectory motion streams.
 pub const TRAJECTORY: u64 = purpose_id("smg-softhand/trajectory");
+/// Purpose id of a custom [`HandRun`]'s motion streams (sample `k` draws from
+/// `(seed, HAND_RUN, k)`), distinct from the suite's so that a custom hand never replays a
+/// Trainset sample's motions.
+pub const HAND_RUN: u64 = purpose_id("smg-softhand/hand-run");
 /// Purpose id mixed into the seed of Testset 1's observation noise.
 pub const NOISE_SEED: u64 = purpose_id("smg-softhand/testset1-noise");
 /// Purpose id mixed into the seed of Testset 4's node permutations.
@@ -327,7 +331,7 @@ fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<Sa
         material,
         &slots,
         p.family,
-        p.stream,
+        (TRAJECTORY, p.stream),
         MAX_FINGERS,
         &what,
     )?;
@@ -340,7 +344,8 @@ fn simulate_sample(cfg: &SuiteConfig, set: SetName, p: &SamplePlan) -> Result<Sa
 }
 
 /// Simulates one hand (fingers on `slots`, in that node order) with motions drawn from the
-/// stream `(cfg.seed, TRAJECTORY, stream)`, laid out for `width` finger slots (absent ones zero).
+/// stream `(cfg.seed, purpose, stream)` (purpose [`TRAJECTORY`] for the suite, [`HAND_RUN`]
+/// for a custom hand), laid out for `width` finger slots (absent ones zero).
 /// A failed simulation is reported as [`SoftHandError::Simulation`] naming `what` (the sample),
 /// the finger and the physical parameters.
 fn simulate_hand_sample(
@@ -348,7 +353,7 @@ fn simulate_hand_sample(
     material: Material,
     slots: &[usize],
     family: MotionFamily,
-    stream: u64,
+    (purpose, stream): (u64, u64),
     width: usize,
     what: &str,
 ) -> Result<SampleOut> {
@@ -418,7 +423,7 @@ fn simulate_hand_sample(
     })?;
     let mut state = vec![0.0f32; frames * n * 3];
     let mut actions = vec![0.0f32; frames * width];
-    let mut rng = rng_for(cfg.seed, TRAJECTORY, stream);
+    let mut rng = rng_for(cfg.seed, purpose, stream);
     let mut amps = Vec::new();
     for (fi, slot) in slots.iter().enumerate() {
         let (wave, cmd) = cfg.motion.command(family, frames, &mut rng);
@@ -658,7 +663,8 @@ pub struct HandRun {
     /// Motion family name (`tri+tri`, `sincoscube`, `cos+tri`, `tri+sincos`, `tri+random`,
     /// `sin+sin+sin`).
     pub motion: String,
-    /// Number of trajectories (each with fresh random motion parameters).
+    /// Number of trajectories (each with its own random motion parameters, from streams of
+    /// their own: none replays a suite sample's).
     pub samples: usize,
     /// Everything else (seed, geometry, damping, timing, δ range, placement).
     pub suite: SuiteConfig,
@@ -691,7 +697,8 @@ impl HandRun {
         })
     }
 
-    /// Simulates the hand `samples` times (trajectory streams 0..samples under `suite.seed`).
+    /// Simulates the hand `samples` times (motion streams `(suite.seed, HAND_RUN, k)` for
+    /// `k = 0..samples`).
     pub fn generate(&self, progress: &(dyn Fn(usize) + Sync)) -> Result<Dataset> {
         let material = Material::new(self.young_kpa, self.poisson);
         material.validate().map_err(|e| e.at("material.", ""))?;
@@ -748,7 +755,7 @@ impl HandRun {
                 material,
                 &self.slots,
                 family,
-                k as u64,
+                (HAND_RUN, k as u64),
                 width,
                 &format!("sample {k}"),
             );

@@ -260,6 +260,21 @@ fn custom_hand_run() {
     let ds5 = five.generate(&|_| {}).unwrap();
     assert_eq!((ds5.dims().nodes, ds5.dims().action_dims), (15, 5));
     assert_eq!(ds5.edge_count(0), Some(20));
+    // A custom hand draws its motions from streams of its own: with the Trainset's family
+    // and seed, sample k no longer replays Trainset sample k's cable commands.
+    let same_family: HandRun = serde_json::from_str(&format!(
+        r#"{{"motion": "{}", "samples": 1, "suite": {{"timing": {{"frames": 8, "substeps": 4}}}}}}"#,
+        TRAIN_FAMILIES[0].name()
+    ))
+    .unwrap();
+    let custom = same_family.generate(&|_| {}).unwrap();
+    let train0 = generate_sample(&same_family.suite, SetName::Trainset, 0).unwrap();
+    assert_eq!(train0.meta()[0].motion, custom.meta()[0].motion);
+    assert_eq!(
+        custom.sample_actions(0).len(),
+        train0.sample_actions(0).len()
+    );
+    assert_ne!(custom.sample_actions(0), train0.sample_actions(0));
     let bad: HandRun = serde_json::from_str(r#"{"slots": [0, 0]}"#).unwrap();
     assert!(bad.generate(&|_| {}).is_err());
     let bad: HandRun = serde_json::from_str(r#"{"motion": "square"}"#).unwrap();
