@@ -91,7 +91,8 @@ impl<'a> PredictionView<'a> {
         ]
     }
 
-    /// Checks dimensions (all ≥ 1), slice lengths and finiteness of `pred` and `target`. Every
+    /// Checks dimensions (all ≥ 1), slice lengths and finiteness of `pred` and `target` at
+    /// valid nodes (a masked node's values are ignored, whatever they are). Every
     /// metric calls this first. (A batch whose nodes are all masked is valid input; a metric
     /// with nothing to average returns [`MetricsError::NoValidNodes`].)
     pub fn validate(&self) -> Result<()> {
@@ -109,8 +110,36 @@ impl<'a> PredictionView<'a> {
                 &[("B", self.batch), ("N", self.nodes)],
             )?;
         }
-        check_finite("pred", self.pred)?;
-        check_finite("target", self.target)?;
+        self.check_finite_at_valid("pred", self.pred, self.horizon)?;
+        self.check_finite_at_valid("target", self.target, self.horizon)?;
+        Ok(())
+    }
+
+    /// Fails on the first non-finite value of `data` (`[B, frames, N, D]`) at a valid node.
+    /// Masked nodes are ignored everywhere, their values too: smg-data's `ForwardModel`
+    /// contract requires finite predictions at present nodes only.
+    fn check_finite_at_valid(
+        &self,
+        field: &'static str,
+        data: &[f32],
+        frames: usize,
+    ) -> Result<()> {
+        if self.node_mask.is_none() {
+            return check_finite(field, data);
+        }
+        let d = self.dims;
+        for (row, chunk) in data.chunks_exact(d).enumerate() {
+            let (n, b) = (row % self.nodes, row / (self.nodes * frames));
+            if self.is_valid(b, n)
+                && let Some(k) = chunk.iter().position(|v| !v.is_finite())
+            {
+                return Err(MetricsError::NonFinite {
+                    field,
+                    index: row * d + k,
+                    value: f64::from(chunk[k]),
+                });
+            }
+        }
         Ok(())
     }
 
@@ -533,7 +562,7 @@ impl DistAccumulator {
             last_context.len(),
             &[("B", view.batch), ("N", view.nodes), ("D", view.dims)],
         )?;
-        check_finite("last_context", last_context)?;
+        view.check_finite_at_valid("last_context", last_context, 1)?;
         let (h, d, p) = (view.horizon, view.dims, self.position_dims);
         for b in 0..view.batch {
             for n in 0..view.nodes {
@@ -708,6 +737,52 @@ mod tests {
         let none = [false; 4];
         let v = PredictionView::new(&pred, &target, 2, 1, 2, 1).with_mask(&none);
         assert_eq!(step_errors(&v), Err(MetricsError::NoValidNodes));
+    }
+
+    /// A masked node's values are ignored even when they are not finite (the `ForwardModel`
+    /// contract asks finite predictions at present nodes only); at a present node NaN is an
+    /// error naming its index.
+    #[test]
+    fn non_finite_values_at_masked_nodes_are_ignored() {
+        // B = 2, H = 2, N = 2, D = 1; sample 1, node 1 masked.
+        let target = [0.0, 0.0, 0.0, 0.0, 0.0, f32::INFINITY, 0.0, f32::NAN];
+        let pred = [1.0, 2.0, 1.0, 2.0, 3.0, f32::NAN, 3.0, f32::NAN];
+        let last = [0.0, 0.0, 0.0, f32::NAN];
+        let mask = [true, true, true, false];
+        let v = PredictionView::new(&pred, &target, 2, 2, 2, 1).with_mask(&mask);
+        let s = step_errors(&v).unwrap();
+        assert!(close(s.per_step[0], 14.0 / 3.0));
+        assert!(close(s.per_step[1], 14.0 / 3.0));
+        assert!(mse_dist(&v, &last, 0.0).is_ok());
+        // The same NaN at a present node: sample 1, t = 1, node 0 is flat index 6.
+        let mut bad = pred;
+        bad[6] = f32::NAN;
+        let v = PredictionView::new(&bad, &target, 2, 2, 2, 1).with_mask(&mask);
+        assert!(matches!(
+            step_errors(&v),
+            Err(MetricsError::NonFinite {
+                field: "pred",
+                index: 6,
+                ..
+            })
+        ));
+        // And in the last context frame.
+        let last_bad = [0.0, 0.0, f32::NAN, 0.0];
+        let v = PredictionView::new(&pred, &target, 2, 2, 2, 1).with_mask(&mask);
+        assert!(matches!(
+            mse_dist(&v, &last_bad, 0.0),
+            Err(MetricsError::NonFinite {
+                field: "last_context",
+                index: 2,
+                ..
+            })
+        ));
+        // Without a mask every value counts.
+        let v = PredictionView::new(&pred, &target, 2, 2, 2, 1);
+        assert!(matches!(
+            step_errors(&v),
+            Err(MetricsError::NonFinite { .. })
+        ));
     }
 
     #[test]
