@@ -134,45 +134,70 @@ fn npy_err(path: &Path, message: impl Into<String>) -> DataError {
     }
 }
 
-/// The `shape` tuple of a `.npy` header, read without interpreting anything else (`None` if the
-/// bytes are not a `.npy` file or the shape is not a tuple or list of plain integers; the full
-/// parser reports those).
-fn header_shape(bytes: &[u8]) -> Option<Vec<u64>> {
-    let rest = bytes.strip_prefix(b"\x93NUMPY")?;
-    let (&major, rest) = rest.split_first()?;
-    let rest = rest.get(1..)?; // minor version
-    let (len, rest) = if major == 1 {
-        let (l, rest) = rest.split_at_checked(2)?;
-        (u16::from_le_bytes([l[0], l[1]]) as usize, rest)
-    } else {
-        let (l, rest) = rest.split_at_checked(4)?;
-        (u32::from_le_bytes([l[0], l[1], l[2], l[3]]) as usize, rest)
+/// The `shape` tuple of a `.npy` header, read without interpreting anything else: `Ok(None)` if
+/// the bytes are not a `.npy` file or the shape is not a tuple or list of plain integers (the
+/// full parser reports those); an error for a header that declares more bytes than the file
+/// has (npyz would allocate that many first: up to 4 GiB) or names `shape` more than once
+/// (npyz keeps the last, so a first one could pass this check while the one used did not).
+fn header_shape(bytes: &[u8]) -> std::result::Result<Option<Vec<u64>>, String> {
+    let Some(rest) = bytes.strip_prefix(b"\x93NUMPY") else {
+        return Ok(None);
     };
-    let header = rest.get(..len)?;
-    let key = [&b"'shape'"[..], b"\"shape\""].iter().find_map(|k| {
+    let Some((&major, rest)) = rest.split_first() else {
+        return Ok(None);
+    };
+    let Some(rest) = rest.get(1..) else {
+        return Ok(None); // minor version
+    };
+    let split = if major == 1 {
+        rest.split_at_checked(2)
+            .map(|(l, rest)| (u16::from_le_bytes([l[0], l[1]]) as usize, rest))
+    } else {
+        rest.split_at_checked(4)
+            .map(|(l, rest)| (u32::from_le_bytes([l[0], l[1], l[2], l[3]]) as usize, rest))
+    };
+    let Some((len, rest)) = split else {
+        return Ok(None);
+    };
+    let Some(header) = rest.get(..len) else {
+        return Err(format!(
+            "the header declares {len} bytes, but only {} follow",
+            rest.len()
+        ));
+    };
+    let mut keys = [&b"'shape'"[..], b"\"shape\""].into_iter().flat_map(|k| {
         header
             .windows(k.len())
-            .position(|w| w == *k)
-            .map(|at| at + k.len())
-    })?;
+            .enumerate()
+            .filter(move |(_, w)| *w == k)
+            .map(move |(at, _)| at + k.len())
+    });
+    let Some(key) = keys.next() else {
+        return Ok(None);
+    };
+    if keys.next().is_some() {
+        return Err("the header names 'shape' more than once".into());
+    }
     let mut it = header[key..].iter().skip_while(|b| b.is_ascii_whitespace());
     if it.next() != Some(&b':') {
-        return None;
+        return Ok(None);
     }
     let mut it = it.skip_while(|b| b.is_ascii_whitespace());
-    let close = match it.next()? {
-        b'(' => b')',
-        b'[' => b']',
-        _ => return None,
+    let close = match it.next() {
+        Some(b'(') => b')',
+        Some(b'[') => b']',
+        _ => return Ok(None),
     };
     let inner: Vec<u8> = it.take_while(|&&b| b != close).copied().collect();
-    let inner = std::str::from_utf8(&inner).ok()?;
-    inner
+    let Ok(inner) = std::str::from_utf8(&inner) else {
+        return Ok(None);
+    };
+    Ok(inner
         .split(',')
         .map(str::trim)
         .filter(|t| !t.is_empty())
         .map(|t| t.strip_suffix('L').unwrap_or(t).parse::<u64>().ok())
-        .collect()
+        .collect())
 }
 
 fn read_array(path: &Path, allow_int: bool) -> Result<Array> {
@@ -181,7 +206,7 @@ fn read_array(path: &Path, allow_int: bool) -> Result<Array> {
         path: path.to_path_buf(),
         cause,
     })?;
-    if let Some(shape) = header_shape(&bytes) {
+    if let Some(shape) = header_shape(&bytes).map_err(|m| npy_err(path, m))? {
         // npyz multiplies the dimensions unchecked (a panic in debug builds, a wrapped count in
         // release builds); refuse such a shape before it gets there.
         let nonzero = shape.iter().filter(|&&d| d != 0);
@@ -957,32 +982,63 @@ mod tests {
         b
     }
 
+    /// A later 'shape' key with an overflowing shape (npyz reads the last one) is refused
+    /// naming the file, not passed to npyz behind a harmless first 'shape' (a panic in debug
+    /// builds).
+    #[test]
+    fn a_duplicate_shape_key_cannot_hide_an_overflowing_shape() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("twice.npy");
+        let dict = "{'descr': '<f8', 'fortran_order': False, 'shape': (1,), \
+                    'shape': (4294967296, 4294967296, 16), }";
+        fs::write(&path, raw_npy(dict, &[0u8; 8])).unwrap();
+        match read_array(&path, false) {
+            Err(e @ DataError::Npy { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains("twice.npy") && msg.contains("more than once"),
+                    "{msg}"
+                );
+            }
+            other => panic!("{:?}", other.map(|a| a.shape)),
+        }
+    }
+
     #[test]
     fn header_shapes_are_read_and_overflowing_ones_refused() {
         let d =
             |shape: &str| format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
         assert_eq!(
             header_shape(&raw_npy(&d("(2, 4, 3)"), &[])),
-            Some(vec![2, 4, 3])
+            Ok(Some(vec![2, 4, 3]))
         );
-        assert_eq!(header_shape(&raw_npy(&d("(5,)"), &[])), Some(vec![5]));
-        assert_eq!(header_shape(&raw_npy(&d("()"), &[])), Some(vec![]));
+        assert_eq!(header_shape(&raw_npy(&d("(5,)"), &[])), Ok(Some(vec![5])));
+        assert_eq!(header_shape(&raw_npy(&d("()"), &[])), Ok(Some(vec![])));
         assert_eq!(
             header_shape(&raw_npy(&d("[7 , 2L]"), &[])),
-            Some(vec![7, 2])
+            Ok(Some(vec![7, 2]))
         );
         let quoted = "{\"shape\" :(3, 1), \"descr\": \"<f4\", \"fortran_order\": False}";
-        assert_eq!(header_shape(&raw_npy(quoted, &[])), Some(vec![3, 1]));
-        assert_eq!(header_shape(&raw_npy(&d("'x'"), &[])), None);
-        assert_eq!(header_shape(b"\x93NUMPY\x01"), None);
-        assert_eq!(header_shape(b"not npy"), None);
+        assert_eq!(header_shape(&raw_npy(quoted, &[])), Ok(Some(vec![3, 1])));
+        assert_eq!(header_shape(&raw_npy(&d("'x'"), &[])), Ok(None));
+        assert_eq!(header_shape(b"\x93NUMPY\x01"), Ok(None));
+        assert_eq!(header_shape(b"not npy"), Ok(None));
+        // A second 'shape' (a later key, which npyz would use, or one hidden in a string
+        // before the real one) and a header longer than the file are errors.
+        let twice = "{'descr': '<f8', 'fortran_order': False, 'shape': (1,), 'shape': (2, 2), }";
+        assert!(header_shape(&raw_npy(twice, &[])).is_err_and(|m| m.contains("more than once")));
+        let hidden = "{'descr': '<f8', 'x': \"'shape': (1,)\", 'shape': (9,), }";
+        assert!(header_shape(&raw_npy(hidden, &[])).is_err());
+        let mut short = raw_npy(&d("(2,)"), &[]);
+        short[8..10].copy_from_slice(&u16::MAX.to_le_bytes());
+        assert!(header_shape(&short).is_err_and(|m| m.contains("65535 bytes")));
         // A file our own writer made reads back its shape.
         let dir = tempfile::tempdir().unwrap();
         let ok = dir.path().join("ok.npy");
         write_float(&ok, [2, 1, 1, 3], NpyFloat::F64, &[0.0; 6]).unwrap();
         assert_eq!(
             header_shape(&fs::read(&ok).unwrap()),
-            Some(vec![2, 1, 1, 3])
+            Ok(Some(vec![2, 1, 1, 3]))
         );
         // Shapes whose element count overflows 64 bits (also through a zero dimension, which
         // npyz's strides still multiply past): an error naming the file, never a panic.
