@@ -345,8 +345,14 @@ pub fn write_atomic(
             cause,
         }
     };
+    // A new file only (never through a link or into an existing file at that name); the
+    // temporary file is removed on failure only if this call created it.
+    let file = fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+        .map_err(io_err("creating", &tmp))?;
     let result = (|| {
-        let file = fs::File::create(&tmp).map_err(io_err("creating", &tmp))?;
         let mut w = std::io::BufWriter::new(file);
         write(&mut w).map_err(io_err("writing", &tmp))?;
         let file = w
