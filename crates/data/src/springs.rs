@@ -230,9 +230,13 @@ fn forces(cfg: &SpringsConfig, loc: &[f64], edges: &[u8], out: &mut [f64]) {
     }
 }
 
-fn reflect(cfg: &SpringsConfig, loc: &mut [f64], vel: &mut [f64]) {
+/// Reflects every coordinate beyond a wall once, as NRI's `_clamp`. A coordinate still outside
+/// afterwards was more than three half-widths out (NRI asserts `|x| < 3·box_size` there):
+/// `Err(x)` with its value before the reflection.
+fn reflect(cfg: &SpringsConfig, loc: &mut [f64], vel: &mut [f64]) -> std::result::Result<(), f64> {
     let b = cfg.box_size;
     for (x, v) in loc.iter_mut().zip(vel.iter_mut()) {
+        let before = *x;
         if *x > b {
             *x = 2.0 * b - *x;
             *v = -v.abs();
@@ -241,6 +245,25 @@ fn reflect(cfg: &SpringsConfig, loc: &mut [f64], vel: &mut [f64]) {
             *x = -2.0 * b - *x;
             *v = v.abs();
         }
+        // NaN fails too (it is never inside).
+        if x.is_nan() || x.abs() > b {
+            return Err(before);
+        }
+    }
+    Ok(())
+}
+
+/// The error of a ball that left the box by more than a reflection brings back.
+fn out_of_box(cfg: &SpringsConfig, x: f64, step: usize) -> DataError {
+    DataError::InvalidArgument {
+        field: "loc_std, vel_norm, dt, box_size",
+        expected: format!(
+            "balls within three half-widths of the box (|x| < {}) whenever a wall reflects \
+             them, as NRI's generator asserts: a smaller loc_std, vel_norm or dt, or a larger \
+             box_size",
+            3.0 * cfg.box_size
+        ),
+        found: format!("a coordinate at {x} at step {step}"),
     }
 }
 
@@ -255,10 +278,14 @@ pub fn simulate_springs(
     g: &mut Gaussian,
 ) -> Result<SpringsTrajectory> {
     cfg.check(length)?;
-    Ok(simulate_checked(cfg, length, g))
+    simulate_checked(cfg, length, g)
 }
 
-fn simulate_checked(cfg: &SpringsConfig, length: usize, g: &mut Gaussian) -> SpringsTrajectory {
+fn simulate_checked(
+    cfg: &SpringsConfig,
+    length: usize,
+    g: &mut Gaussian,
+) -> Result<SpringsTrajectory> {
     let n = cfg.balls;
     let frames = cfg.frames(length);
     // Springs: one Bernoulli draw per unordered pair (i > j), mirrored.
@@ -280,7 +307,7 @@ fn simulate_checked(cfg: &SpringsConfig, length: usize, g: &mut Gaussian) -> Spr
             vel[2 * i + 1] *= cfg.vel_norm / norm;
         }
     }
-    reflect(cfg, &mut loc, &mut vel);
+    reflect(cfg, &mut loc, &mut vel).map_err(|x| out_of_box(cfg, x, 0))?;
     let mut f = vec![0.0; 2 * n];
     forces(cfg, &loc, &edges, &mut f);
     for (v, fi) in vel.iter_mut().zip(&f) {
@@ -292,7 +319,7 @@ fn simulate_checked(cfg: &SpringsConfig, length: usize, g: &mut Gaussian) -> Spr
         for (x, v) in loc.iter_mut().zip(&vel) {
             *x += cfg.dt * v;
         }
-        reflect(cfg, &mut loc, &mut vel);
+        reflect(cfg, &mut loc, &mut vel).map_err(|x| out_of_box(cfg, x, step))?;
         if step % cfg.sample_freq == 0 && rec_loc.len() < frames * 2 * n {
             rec_loc.extend_from_slice(&loc);
             rec_vel.extend_from_slice(&vel);
@@ -310,12 +337,12 @@ fn simulate_checked(cfg: &SpringsConfig, length: usize, g: &mut Gaussian) -> Spr
             *v += g.sample() * cfg.noise_var;
         }
     }
-    SpringsTrajectory {
+    Ok(SpringsTrajectory {
         frames,
         loc: rec_loc,
         vel: rec_vel,
         edges,
-    }
+    })
 }
 
 /// Total energy of one frame: `½ Σ_i |v_i|² + ½ k Σ_{i<j} A_ij |x_i − x_j|²` (unit masses).
@@ -356,7 +383,7 @@ pub fn generate_springs(
         action_dims: 0,
     }
     .check_buffers()?;
-    let trajectories: Vec<SpringsTrajectory> = (0..samples)
+    let trajectories: Vec<Result<SpringsTrajectory>> = (0..samples)
         .into_par_iter()
         .map(|i| {
             let mut g = Gaussian::new(rng_for(seed, split.purpose(), i as u64));
@@ -364,9 +391,22 @@ pub fn generate_springs(
             if let Some(p) = progress {
                 p();
             }
-            traj
+            traj.map_err(|e| match e {
+                DataError::InvalidArgument {
+                    field,
+                    expected,
+                    found,
+                } => DataError::InvalidArgument {
+                    field,
+                    expected,
+                    found: format!("{found} of sample {i}"),
+                },
+                e => e,
+            })
         })
         .collect();
+    // The first failure in sample order, whatever the threads did first.
+    let trajectories: Vec<SpringsTrajectory> = trajectories.into_iter().collect::<Result<_>>()?;
     let n = cfg.balls;
     let frames = cfg.frames(length);
     let dims = Dims {
@@ -528,6 +568,21 @@ mod tests {
         let mut g = Gaussian::new(rng_for(5, 0, 0));
         let tr = simulate_springs(&cfg, 3000, &mut g).unwrap();
         assert!(tr.loc.iter().all(|x| x.abs() <= cfg.box_size));
+        // Balls that start (or move) more than three half-widths out cannot be brought back
+        // by one reflection: NRI's generator asserts, ours names the fields (it used to
+        // record positions outside the box).
+        let far = SpringsConfig {
+            loc_std: 100.0,
+            ..SpringsConfig::default()
+        };
+        let e = simulate_springs(&far, 1000, &mut Gaussian::new(rng_for(5, 0, 0)))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("loc_std") && e.contains("step 0"), "{e}");
+        let e = generate_springs(&far, SpringsSplit::Train, 3, 1000, 0, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("of sample 0"), "{e}");
         // Without springs the speed stays at vel_norm (walls only flip signs).
         let free = SpringsConfig {
             spring_prob: 0.0,
