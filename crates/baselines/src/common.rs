@@ -113,7 +113,8 @@ pub struct TrainSettings {
     pub step_lr: Option<StepLr>,
     /// Global gradient-norm clipping.
     pub clip_norm: Option<f64>,
-    /// Stop after this many epochs without a validation improvement.
+    /// Stop after this many epochs without a validation improvement (default 5, the thesis
+    /// code's).
     pub patience: Option<usize>,
     /// Seed of initialisation, shuffling and dropout.
     pub seed: u64,
@@ -140,7 +141,7 @@ impl Default for TrainSettings {
                 gamma: 0.5,
             }),
             clip_norm: None,
-            patience: Some(20),
+            patience: Some(5),
             seed: 0,
             windows: Windows::default(),
             loss: Loss::default(),

@@ -59,8 +59,12 @@ impl ModelArg {
 /// --encoder-frames apply to nri-mlp and nri-rnn only. Given where they do not apply (even at
 /// their default values), they are refused rather than ignored.
 ///
+/// --valid chooses the early-stopping epoch and the kept weights: give it a file you do not
+/// evaluate on (e.g. one simulated with `smg simulate --config`), or the test score is
+/// selected on the test set.
+///
 /// Example: smg train --model nri-rnn --train data/thesis/trainset.smg --valid
-/// data/thesis/testset0.smg --epochs 50 --out runs/nri-rnn
+/// data/valid.smg --epochs 50 --out results/nri-rnn
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     /// Model family.

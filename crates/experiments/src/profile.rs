@@ -41,14 +41,15 @@ pub struct DataProfile {
     /// Seed of the simulated suite.
     #[serde(default)]
     pub suite_seed: u64,
-    /// Use this many Trainset samples (evenly spread over the set; `None` = all 300).
+    /// Use this many Trainset samples (stratified by condition, see
+    /// [`crate::data::stratified`]; `None` = all 300).
     #[serde(default)]
     pub train_samples: Option<usize>,
-    /// Use at most this many samples of each test set (evenly spread; `None` = all).
+    /// Use at most this many samples of each test set (stratified by condition; `None` = all).
     #[serde(default)]
     pub test_samples: Option<usize>,
-    /// Every `valid_every`-th (kept) Trainset sample goes to the validation split (early
-    /// stopping / model selection), the rest is trained on.
+    /// ⌊kept / `valid_every`⌋ of the kept Trainset samples, stratified by condition, go to the
+    /// validation split (early stopping / model selection), the rest is trained on (≥ 1).
     pub valid_every: usize,
 }
 
