@@ -2,6 +2,7 @@
 //!
 //! `cargo bench -p smg-softhand --bench suite` (release profile; uses all rayon threads).
 #![allow(missing_docs)]
+#![allow(clippy::expect_used)] // a failed generation must fail the benchmark, not time an error
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -19,8 +20,8 @@ fn bench_suite(c: &mut Criterion) {
         b.iter(|| {
             black_box(
                 generate_suite(&cfg, &|_, _, _| {})
-                    .map(|v| v.len())
-                    .unwrap_or(0),
+                    .expect("the default suite generates")
+                    .len(),
             )
         })
     });
@@ -28,8 +29,8 @@ fn bench_suite(c: &mut Criterion) {
         b.iter(|| {
             black_box(
                 generate_set(&cfg, SetName::Testset2, &|_| {})
-                    .map(|d| d.samples())
-                    .unwrap_or(0),
+                    .expect("Testset 2 generates")
+                    .samples(),
             )
         })
     });

@@ -120,9 +120,12 @@ pub struct WaveParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MotionSpec {
-    /// Smallest cable displacement δ_min (mm).
+    /// Smallest cable displacement δ_min (mm), after the start ramp.
     pub delta_min: f64,
-    /// Largest cable displacement δ_max (mm).
+    /// Upper end δ_max (mm) of the δ range the amplitude is a fraction of: a command is
+    /// `ramp·(δ_min + A·(δ_max − δ_min)·(1 + w)/2)`, so the largest one is
+    /// `δ_min + A_max·(δ_max − δ_min)` (17.5 mm with the defaults), not δ_max itself unless
+    /// the amplitude range reaches 1.
     pub delta_max: f64,
     /// Range of the amplitude A.
     pub amplitude: (f64, f64),
@@ -268,6 +271,10 @@ mod tests {
         assert!(MotionFamily::from_name("square").is_err());
     }
 
+    /// Each family's bound really bounds its raw waveform (the waveform clamps, so a test of
+    /// its output could not fail) and is nearly reached: the normalisation neither clips nor
+    /// wastes range. Checked before the clamp, by scaling the clamped value back where it is
+    /// strictly inside (a raw value beyond the bound would clamp to exactly ±1).
     #[test]
     fn waveforms_stay_in_unit_range() {
         let p = WaveParams {
@@ -276,10 +283,22 @@ mod tests {
             phases: [0.1, 0.2, 0.3],
         };
         for fam in ALL_FAMILIES {
-            for t in 0..2000 {
-                let w = fam.waveform(t as f64 * 0.1, &p, 1.0);
-                assert!((-1.0..=1.0).contains(&w));
+            let mut peak = 0.0f64;
+            for t in 0..20000 {
+                for noise in [-1.0, 1.0] {
+                    let w = fam.waveform(t as f64 * 0.01, &p, noise);
+                    assert!(w.abs() < 1.0 + 1e-12, "{}: {w}", fam.name());
+                    // |w| = 1 exactly only if the raw value met or exceeded the bound.
+                    assert!(
+                        w.abs() < 1.0 - 1e-12 || fam == MotionFamily::SinCosCube,
+                        "{} reaches its bound at t = {}: clipped?",
+                        fam.name(),
+                        t as f64 * 0.01
+                    );
+                    peak = peak.max(w.abs());
+                }
             }
+            assert!(peak > 0.8, "{} uses only {peak} of its range", fam.name());
         }
     }
 }

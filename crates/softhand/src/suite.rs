@@ -383,11 +383,12 @@ fn simulate_hand_sample(
         | SoftHandError::OutOfRange { .. } => SoftHandError::Simulation {
             context: format!("{what}: {stage} ({physics})"),
             error: Box::new(e),
-            hint: "the stiffness (young_kpa, suite.geometry), mass (density), time step \
+            hint: "the stiffness (young_kpa, suite.geometry), time step \
                    (suite.params.dt, suite.timing.substeps), damping, gravity \
                    (suite.params.gravity) or cable travel (suite.motion.delta_min/delta_max) \
                    are outside what the implicit solver handles; the thesis suite uses E \
-                   300-900 kPa, dt 0.005 s, gravity 9810 mm/s² and delta 8.5-28.5 mm"
+                   300-900 kPa, dt 0.005 s, gravity 9810 mm/s² and cable commands of \
+                   8.5-17.5 mm (delta_min 8.5, delta_max 28.5, amplitude at most 0.45)"
                 .to_string(),
         },
         other => other,

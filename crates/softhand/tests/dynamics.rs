@@ -298,6 +298,9 @@ fn step_response_lags_and_overshoots() {
     }
 }
 
+/// The fingers of a hand are simulated independently, each in its own frame, so mirrored
+/// slots with the same commands share one local trajectory by construction: this checks the
+/// placement in the world frame (`Placement::world`), not the physics.
 #[test]
 fn mirror_slots_give_mirror_points() {
     let spec = HandSpec {

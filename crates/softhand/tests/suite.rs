@@ -289,3 +289,22 @@ fn custom_hand_run() {
         assert!(e.contains("samples") && e.contains("MiB"), "{e}");
     }
 }
+
+/// The held-out configurations are distinct from the training ones up to rotation (thesis
+/// Eq. 5.2), but 7 of the 13 (5 of Testset 2's 10) are mirror images of training
+/// configurations, as docs/datasets-thesis-suite.md states: the fingers are simulated
+/// independently, so such a configuration differs from a training one only by a reflected
+/// placement. The count pins that statement to the split.
+#[test]
+fn mirror_images_among_the_held_out_configurations() {
+    let (train, held) = four_finger_split();
+    let mirror = |c: &Configuration| {
+        let slots: Vec<usize> = c.slots().iter().map(|&s| (12 - s) % 12).collect();
+        Configuration::from_slots(&slots).unwrap()
+    };
+    let mirrored: Vec<bool> = held.iter().map(|c| train.contains(&mirror(c))).collect();
+    assert_eq!(held.len(), 13);
+    assert_eq!(mirrored.iter().filter(|&&m| m).count(), 7);
+    // Testset 2 uses the first 10 held-out configurations.
+    assert_eq!(mirrored[..10].iter().filter(|&&m| m).count(), 5);
+}
