@@ -41,6 +41,11 @@ pub struct Segment {
 /// study of docs/simulator.md refines it to 40).
 pub const MAX_ELEMENTS: usize = 1000;
 
+/// The most work one factorisation of a finger's banded step matrix may take, in
+/// `dofs × half-bandwidth²` (≈ flops): 10⁹, a few seconds per frame at worst. The thesis finger
+/// takes ≈ 2·10³; 1000 elements with cable guides every 60 nodes ≈ 10⁸.
+pub const MAX_BAND_WORK: f64 = 1e9;
+
 /// Finger geometry: segments from the clamped base to the tip, sampled points, cable offset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -407,6 +412,22 @@ impl FingerModel {
                 })?;
         }
         let half_bandwidth = 5.max(3 * cable.max_gap() + 2);
+        // A long unguided stretch couples all its nodes through the cable: the banded matrix
+        // then fills in, and the element cap alone no longer bounds a step (one hinge of 1000
+        // elements made every factorisation dense, ≈ 10^10 flops, hundreds per frame).
+        let dofs = 3 * (elements.len() + 1);
+        let work = dofs as f64 * (half_bandwidth as f64).powi(2);
+        if work > MAX_BAND_WORK {
+            return Err(invalid(
+                "geometry.segments[*].elements",
+                &format!(
+                    "a banded solve of at most {MAX_BAND_WORK:e} flops per factorisation \
+                     (dofs × half-bandwidth²): fewer elements per segment, or segments short \
+                     enough that the cable guides at their ends are close"
+                ),
+                format!("{dofs} dofs × {half_bandwidth}² = {work:.2e}"),
+            ));
+        }
         Ok(Self {
             params,
             rest_arc,

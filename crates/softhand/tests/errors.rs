@@ -112,6 +112,22 @@ fn invalid_commands_and_hands_are_rejected() {
     assert!(e.contains("elements"), "{e}");
     g.segments[0].elements = usize::MAX;
     assert!(PreparedFinger::new(&g, FingerParams::default()).is_err());
+    // Within the element cap, one long unguided hinge fills the band (every factorisation
+    // dense): refused by the band work, naming the product. The same count in a block, whose
+    // nodes all guide the cable, stays banded and is accepted.
+    let mut g = FingerGeometry::thesis();
+    g.segments[0].elements = 900;
+    let e = FingerModel::new(&g, FingerParams::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        e.contains("half-bandwidth") && e.contains("2727 dofs"),
+        "{e}"
+    );
+    let mut g = FingerGeometry::thesis();
+    g.segments[1].elements = 900;
+    assert!(FingerModel::new(&g, FingerParams::default()).is_ok());
     let hand = HandSpec {
         slots: vec![0, 0],
         geometry: FingerGeometry::thesis(),
