@@ -318,7 +318,7 @@ pub enum Actuation {
     Free,
     /// Displacement mode: cable length ≤ rest length − δ (mm), tension-only.
     Displacement(f64),
-    /// Force mode: prescribed tension (mN).
+    /// Force mode: prescribed tension (mN, finite and ≥ 0: a cable cannot push).
     Force(f64),
 }
 
@@ -757,6 +757,15 @@ impl Stepper {
         state: &mut FingerState,
         act: Actuation,
     ) -> Result<()> {
+        if let Actuation::Force(t) = act
+            && !(t.is_finite() && t >= 0.0)
+        {
+            return Err(invalid(
+                "actuation",
+                "a finite tension ≥ 0 mN (a cable cannot push)",
+                t,
+            ));
+        }
         let p = &model.params;
         let inv_h = 1.0 / p.dt;
         let n = model.num_nodes();

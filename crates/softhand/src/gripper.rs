@@ -194,6 +194,15 @@ impl PreparedFinger {
         if let Some(c) = commands.iter().find(|c| !c.is_finite()) {
             return Err(invalid("commands", "finite values", c));
         }
+        // A cable pulls only: a negative tension would push the finger (displacement mode has
+        // the tension-only constraint; a slack δ < 0 is fine there).
+        if force_mode && let Some(c) = commands.iter().find(|&&c| c < 0.0) {
+            return Err(invalid(
+                "commands",
+                "tensions ≥ 0 mN in force mode (a cable cannot push)",
+                c,
+            ));
+        }
         let model = &self.model;
         let mut state = self.equilibrium.clone();
         let mut stepper = Stepper::new(model, &self.equilibrium);

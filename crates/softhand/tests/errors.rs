@@ -103,6 +103,23 @@ fn invalid_commands_and_hands_are_rejected() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("timing.substeps"), "{e}");
+    // A cable cannot push: negative tensions in force mode are refused (slack displacements,
+    // δ < 0, remain valid in displacement mode).
+    let timing = Timing {
+        frames: 5,
+        substeps: 4,
+    };
+    let e = finger
+        .simulate_with(&[10.0, 5.0, -1.0, 0.0, 0.0], timing, true)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cannot push") && e.contains("-1"), "{e}");
+    assert!(
+        finger
+            .simulate_with(&[10.0, 5.0, 0.0, 0.0, 0.0], timing, true)
+            .is_ok()
+    );
+    assert!(finger.simulate_with(&[-1.0; 5], timing, false).is_ok());
     let mut g = FingerGeometry::thesis();
     g.segments[0].elements = smg_softhand::MAX_ELEMENTS;
     let e = PreparedFinger::new(&g, FingerParams::default())
