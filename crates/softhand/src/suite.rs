@@ -426,6 +426,7 @@ fn simulate_hand_sample(
     let mut actions = vec![0.0f32; frames * width];
     let mut rng = rng_for(cfg.seed, purpose, stream);
     let mut amps = Vec::new();
+    let mut fallbacks = 0usize;
     for (fi, slot) in slots.iter().enumerate() {
         let (wave, cmd) = cfg.motion.command(family, frames, &mut rng);
         amps.push(format!("{:.4}", wave.amplitude));
@@ -433,6 +434,7 @@ fn simulate_hand_sample(
         let tr = finger
             .simulate(&cmd, cfg.timing)
             .map_err(|e| failed(stage(), e))?;
+        fallbacks += tr.fallbacks;
         for t in 0..frames {
             for (k, pt) in tr.points[t].iter().enumerate() {
                 let w = cfg.placement.world(*slot, *pt);
@@ -474,6 +476,14 @@ fn simulate_hand_sample(
             format!("{:.3}", material.constrained_modulus()),
         ),
         ("amplitudes", amps.join(",")),
+        // The time base (a frame is `substeps` steps of dt; the motions are defined per
+        // frame) and the steps that had to drop the geometric stiffness (0 for a healthy run).
+        ("dt_s", format!("{}", cfg.params.dt)),
+        (
+            "frame_period_s",
+            format!("{}", cfg.params.dt * cfg.timing.substeps as f64),
+        ),
+        ("solver_fallbacks", fallbacks.to_string()),
     ] {
         meta.extra.insert(k.to_string(), v);
     }

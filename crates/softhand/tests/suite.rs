@@ -252,6 +252,11 @@ fn custom_hand_run() {
     );
     assert_eq!(ds.present_nodes(0), 9);
     assert_eq!(ds.meta()[0].motion, "tri+random");
+    // The time base and the solver's health are recorded with every sample.
+    let extra = &ds.meta()[0].extra;
+    assert_eq!(extra["dt_s"], "0.005");
+    assert_eq!(extra["frame_period_s"], "0.02");
+    assert_eq!(extra["solver_fallbacks"], "0");
     assert_ne!(ds.sample_state(0), ds.sample_state(1));
     let five: HandRun = serde_json::from_str(
         r#"{"slots": [0, 2, 4, 6, 8], "suite": {"timing": {"frames": 6, "substeps": 4}}}"#,
