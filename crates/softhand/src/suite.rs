@@ -813,7 +813,11 @@ pub struct WriteOptions {
 /// Generates all six sets and writes them to `dir` as `{set}.smg` (and `.npy` files with
 /// `opts.npy`) plus `suite.json` (the configuration). Returns the paths written. Nothing is
 /// written unless every set was generated; an I/O error while writing leaves the files
-/// written before it (each one complete: they are written atomically).
+/// written before it (each one complete: they are written atomically). `suite.json` is written
+/// last, after an earlier one is removed first: a directory with a `suite.json` holds a
+/// complete suite of that configuration, one without it an interrupted write. NumPy exports
+/// of an earlier suite that a write without `opts.npy` would leave beside the new sets are an
+/// error, before anything is generated.
 pub fn write_suite(
     cfg: &SuiteConfig,
     dir: &Path,
@@ -828,6 +832,28 @@ pub fn write_suite(
     // simulation fails (every set is generated before the first file is written; the six
     // sets of the thesis suite take about 21 MB).
     cfg.validate()?;
+    if !opts.npy {
+        let stale: Vec<String> = ALL_SETS
+            .iter()
+            .flat_map(|s| {
+                ["loc", "vel", "edges"].map(|q| format!("{q}_{}_softhand.npy", s.file_stem()))
+            })
+            .filter(|name| dir.join(name).exists())
+            .collect();
+        if let Some(first) = stale.first() {
+            return Err(invalid(
+                "npy",
+                &format!(
+                    "--npy (or no NumPy exports in {}): its {} file(s) of an earlier suite \
+                     ({first}, …) would stay beside the new sets, no longer matching them; \
+                     remove them or rewrite them with the new sets",
+                    dir.display(),
+                    stale.len()
+                ),
+                "false",
+            ));
+        }
+    }
     // All six sets are held at once: together they must fit (each set is checked alone too).
     check_fits(
         cfg,
@@ -839,12 +865,12 @@ pub fn write_suite(
     let mut written = Vec::new();
     let cfg_path = dir.join("suite.json");
     let json = serde_json::to_string_pretty(cfg).map_err(|e| io(&cfg_path, &e))?;
-    smg_data::native::write_atomic(&cfg_path, |f| {
-        use std::io::Write;
-        f.write_all(json.as_bytes())
-    })
-    .map_err(data_err)?;
-    written.push(cfg_path);
+    // The configuration of the sets about to be replaced goes first, so an interrupted write
+    // never leaves it beside sets of another configuration.
+    match std::fs::remove_file(&cfg_path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(&cfg_path, &e)),
+        _ => {}
+    }
     for (set, ds) in sets {
         let path = dir.join(format!("{}.smg", set.file_stem()));
         ds.save(&path).map_err(data_err)?;
@@ -861,5 +887,11 @@ pub fn write_suite(
             written.extend(paths);
         }
     }
+    smg_data::native::write_atomic(&cfg_path, |f| {
+        use std::io::Write;
+        f.write_all(json.as_bytes())
+    })
+    .map_err(data_err)?;
+    written.push(cfg_path);
     Ok(written)
 }

@@ -313,3 +313,50 @@ fn mirror_images_among_the_held_out_configurations() {
     // Testset 2 uses the first 10 held-out configurations.
     assert_eq!(mirrored[..10].iter().filter(|&&m| m).count(), 5);
 }
+
+/// `write_suite` writes `suite.json` last (a directory with one holds a complete suite) and
+/// refuses to leave NumPy exports of an earlier suite beside new sets written without them.
+#[test]
+fn write_suite_keeps_the_directory_consistent() {
+    use smg_softhand::suite::{WriteOptions, write_suite};
+    let dir = std::env::temp_dir().join(format!("smg-write-suite-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = short_config(3);
+    let written = write_suite(&cfg, &dir, WriteOptions { npy: true }, &|_, _, _| ()).unwrap();
+    assert_eq!(written.last(), Some(&dir.join("suite.json")));
+    assert_eq!(written.len(), 1 + 6 + 6 * 3);
+    let before = std::fs::read(dir.join("trainset.smg")).unwrap();
+    // Without --npy the earlier exports would no longer match: refused, nothing touched.
+    let e = write_suite(
+        &short_config(4),
+        &dir,
+        WriteOptions::default(),
+        &|_, _, _| (),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("loc_trainset_softhand.npy") && e.contains("--npy"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(dir.join("trainset.smg")).unwrap(), before);
+    assert!(dir.join("suite.json").exists());
+    // With the exports removed the new suite replaces the old one, suite.json included.
+    for set in ALL_SETS {
+        for q in ["loc", "vel", "edges"] {
+            let _ = std::fs::remove_file(dir.join(format!("{q}_{}_softhand.npy", set.file_stem())));
+        }
+    }
+    write_suite(
+        &short_config(4),
+        &dir,
+        WriteOptions::default(),
+        &|_, _, _| (),
+    )
+    .unwrap();
+    assert_ne!(std::fs::read(dir.join("trainset.smg")).unwrap(), before);
+    let json = std::fs::read_to_string(dir.join("suite.json")).unwrap();
+    let back: SuiteConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.seed, 4);
+    let _ = std::fs::remove_dir_all(&dir);
+}
