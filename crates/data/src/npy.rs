@@ -651,56 +651,89 @@ pub fn export_npy(
         path: dir.to_path_buf(),
         cause,
     })?;
+    // Every file goes to a staged name first and all are renamed once all are written: a
+    // failed write (disk full, permissions) leaves the split as it was, never a new loc_
+    // beside an old vel_/edges_ (the mix the stale-file check above exists to prevent).
+    let staged = |p: &Path| {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        p.with_file_name(format!(".{name}.staged-{}", std::process::id()))
+    };
     let mut written = Vec::new();
-    let dims4 = |k: usize| [s_n as u64, t_n as u64, k as u64, n_n as u64];
-    write_float(
-        &paths.loc,
-        dims4(loc_dims),
-        opts.float,
-        &state_block(0, loc_dims),
-    )?;
-    written.push(paths.loc.clone());
-    match vel {
-        VelExport::StateAfter(k) => {
-            write_float(
-                &paths.vel,
-                dims4(d.state_dims - k),
-                opts.float,
-                &state_block(k, d.state_dims),
-            )?;
-            written.push(paths.vel.clone());
-        }
-        VelExport::Actions => {
-            let f_n = d.action_dims;
-            let mut out = Vec::with_capacity(s_n * t_n * f_n * n_n);
-            for s in 0..s_n {
-                let mask = ds.sample_mask(s);
-                for t in 0..t_n {
-                    let a = ds.action_at(s, t);
-                    for &af in a {
-                        for &present in mask {
-                            out.push(if present { f64::from(af) } else { 0.0 });
+    let mut staging: Vec<(PathBuf, PathBuf)> = Vec::new();
+    let result = (|| -> Result<()> {
+        let dims4 = |k: usize| [s_n as u64, t_n as u64, k as u64, n_n as u64];
+        staging.push((staged(&paths.loc), paths.loc.clone()));
+        write_float(
+            &staging[staging.len() - 1].0,
+            dims4(loc_dims),
+            opts.float,
+            &state_block(0, loc_dims),
+        )?;
+        match vel {
+            VelExport::StateAfter(k) => {
+                staging.push((staged(&paths.vel), paths.vel.clone()));
+                write_float(
+                    &staging[staging.len() - 1].0,
+                    dims4(d.state_dims - k),
+                    opts.float,
+                    &state_block(k, d.state_dims),
+                )?;
+            }
+            VelExport::Actions => {
+                let f_n = d.action_dims;
+                let mut out = Vec::with_capacity(s_n * t_n * f_n * n_n);
+                for s in 0..s_n {
+                    let mask = ds.sample_mask(s);
+                    for t in 0..t_n {
+                        let a = ds.action_at(s, t);
+                        for &af in a {
+                            for &present in mask {
+                                out.push(if present { f64::from(af) } else { 0.0 });
+                            }
                         }
                     }
                 }
+                staging.push((staged(&paths.vel), paths.vel.clone()));
+                write_float(&staging[staging.len() - 1].0, dims4(f_n), opts.float, &out)?;
             }
-            write_float(&paths.vel, dims4(f_n), opts.float, &out)?;
-            written.push(paths.vel.clone());
+            VelExport::None | VelExport::Auto => {}
         }
-        VelExport::None | VelExport::Auto => {}
+        if let Some(edges) = ds.edges() {
+            let shape = [s_n as u64, n_n as u64, n_n as u64];
+            staging.push((staged(&paths.edges), paths.edges.clone()));
+            write_atomic(&staging[staging.len() - 1].0, |w| {
+                let mut wr = npyz::WriteOptions::<i64>::new()
+                    .default_dtype()
+                    .shape(&shape)
+                    .writer(w)
+                    .begin_nd()?;
+                wr.extend(edges.iter().map(|&e| i64::from(e)))?;
+                wr.finish()
+            })?;
+        }
+        Ok(())
+    })();
+    if let Err(e) = result {
+        for (tmp, _) in &staging {
+            let _ = fs::remove_file(tmp);
+        }
+        return Err(e);
     }
-    if let Some(edges) = ds.edges() {
-        let shape = [s_n as u64, n_n as u64, n_n as u64];
-        write_atomic(&paths.edges, |w| {
-            let mut wr = npyz::WriteOptions::<i64>::new()
-                .default_dtype()
-                .shape(&shape)
-                .writer(w)
-                .begin_nd()?;
-            wr.extend(edges.iter().map(|&e| i64::from(e)))?;
-            wr.finish()
-        })?;
-        written.push(paths.edges.clone());
+    for (k, (tmp, path)) in staging.iter().enumerate() {
+        if let Err(cause) = fs::rename(tmp, path) {
+            for (tmp, _) in &staging[k..] {
+                let _ = fs::remove_file(tmp);
+            }
+            return Err(DataError::Io {
+                action: "renaming the staged export onto",
+                path: path.clone(),
+                cause,
+            });
+        }
+        written.push(path.clone());
     }
     Ok(written)
 }
@@ -772,6 +805,36 @@ mod tests {
             .mask_nodes(&finger_nodes(1, 2))
             .unwrap();
         Dataset::concat(&[s0, s1]).unwrap()
+    }
+
+    /// A write that fails part-way (here the edges file cannot be staged) leaves the split
+    /// as it was: no new loc_ beside the old vel_/edges_, and no staged files behind.
+    #[test]
+    fn a_failed_export_leaves_the_split_as_it_was() {
+        let dir = tempfile::tempdir().unwrap();
+        let ds = springs_like();
+        export_npy(&ds, dir.path(), "train", "", &NpyExport::default()).unwrap();
+        let loc = dir.path().join("loc_train.npy");
+        let before = fs::read(&loc).unwrap();
+        let other = ds.select(&[1, 0]).unwrap();
+        let blocker = dir
+            .path()
+            .join(format!(".edges_train.npy.staged-{}", std::process::id()));
+        fs::create_dir(&blocker).unwrap();
+        assert!(export_npy(&other, dir.path(), "train", "", &NpyExport::default()).is_err());
+        assert_eq!(fs::read(&loc).unwrap(), before);
+        fs::remove_dir(&blocker).unwrap();
+        let left: Vec<String> = fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.'))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
+        // Unblocked, the export replaces all three files.
+        export_npy(&other, dir.path(), "train", "", &NpyExport::default()).unwrap();
+        assert_ne!(fs::read(&loc).unwrap(), before);
+        let back = import_npy(dir.path(), "train", "", &NpyImport::default()).unwrap();
+        assert_eq!(back.state(), other.state());
     }
 
     #[test]
