@@ -654,16 +654,29 @@ pub struct PositionReport {
 
 impl PositionReport {
     /// Computes [`step_errors`] and [`mse_dist`] of `view` and, if `scale` is given, their
-    /// millimetre versions.
+    /// millimetre versions. `MSE_dist` uses every state coordinate as a position: for a state
+    /// with more than positions (springs' `[pos, vel]`) use [`PositionReport::compute_over`].
     pub fn compute(
         view: &PredictionView<'_>,
         last_context: &[f32],
         min_travel: f64,
         scale: Option<MmScale>,
     ) -> Result<Self> {
+        Self::compute_over(view, last_context, view.dims, min_travel, scale)
+    }
+
+    /// [`PositionReport::compute`] with `MSE_dist` over the first `position_dims` of the `D`
+    /// state coordinates ([`mse_dist_over`]); the per-step errors use all `D`, as the loss.
+    pub fn compute_over(
+        view: &PredictionView<'_>,
+        last_context: &[f32],
+        position_dims: usize,
+        min_travel: f64,
+        scale: Option<MmScale>,
+    ) -> Result<Self> {
         Self::from_errors(
             step_errors(view)?,
-            mse_dist(view, last_context, min_travel)?,
+            mse_dist_over(view, last_context, position_dims, min_travel)?,
             scale,
         )
     }
@@ -1043,5 +1056,22 @@ mod tests {
         let json = serde_json::to_string(&r).unwrap();
         let back: PositionReport = serde_json::from_str(&json).unwrap();
         assert_eq!(back, r);
+    }
+
+    /// With a `[pos, vel]` state, `compute_over` keeps the velocity out of `MSE_dist` (both
+    /// the error and the travel) while the per-step errors use the whole state.
+    #[test]
+    fn report_over_the_position_ignores_the_velocity() {
+        // B = N = 1, H = 2, D = 2: coordinate 0 a position, 1 a velocity.
+        let ctx = [0.0f32, 0.0];
+        let target = [1.0f32, 5.0, 2.0, 5.0];
+        let pred = [1.5f32, 9.0, 2.0, 5.0];
+        let v = PredictionView::new(&pred, &target, 1, 2, 1, 2);
+        let r = PositionReport::compute_over(&v, &ctx, 1, 0.5, None).unwrap();
+        assert_eq!(r.steps, step_errors(&v).unwrap());
+        assert_eq!(r.dist.per_k, vec![Some(0.25), Some(0.0625)]);
+        let all = PositionReport::compute(&v, &ctx, 0.5, None).unwrap();
+        assert_ne!(all.dist.per_k, r.dist.per_k);
+        assert!(PositionReport::compute_over(&v, &ctx, 3, 0.5, None).is_err());
     }
 }
