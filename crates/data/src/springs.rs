@@ -383,15 +383,28 @@ pub fn generate_springs(
         action_dims: 0,
     }
     .check_buffers()?;
-    let trajectories: Vec<Result<SpringsTrajectory>> = (0..samples)
-        .into_par_iter()
-        .map(|i| {
+    let n = cfg.balls;
+    let frames = cfg.frames(length);
+    let dims = Dims {
+        samples,
+        frames,
+        nodes: n,
+        state_dims: 4,
+        action_dims: 0,
+    };
+    // Each worker simulates a sample and writes it straight into its slice of the data set,
+    // so the peak is the data set plus one trajectory per thread (collecting every f64
+    // trajectory first took about three times the data set, past the check above).
+    let per_sample = frames * n * 4;
+    let mut state = vec![0.0f32; dims.state_len()];
+    let mut edges = vec![0u8; dims.edges_len()];
+    let results: Vec<Result<()>> = state
+        .par_chunks_mut(per_sample.max(1))
+        .zip(edges.par_chunks_mut((n * n).max(1)))
+        .enumerate()
+        .map(|(i, (out, out_edges))| {
             let mut g = Gaussian::new(rng_for(seed, split.purpose(), i as u64));
-            let traj = simulate_checked(cfg, length, &mut g);
-            if let Some(p) = progress {
-                p();
-            }
-            traj.map_err(|e| match e {
+            let tr = simulate_checked(cfg, length, &mut g).map_err(|e| match e {
                 DataError::InvalidArgument {
                     field,
                     expected,
@@ -402,45 +415,38 @@ pub fn generate_springs(
                     found: format!("{found} of sample {i}"),
                 },
                 e => e,
-            })
+            });
+            if let Some(p) = progress {
+                p();
+            }
+            let tr = tr?;
+            for t in 0..frames {
+                for b in 0..n {
+                    let k = (t * n + b) * 2;
+                    let v = [
+                        tr.loc[k] as f32,
+                        tr.loc[k + 1] as f32,
+                        tr.vel[k] as f32,
+                        tr.vel[k + 1] as f32,
+                    ];
+                    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                        return Err(DataError::InvalidArgument {
+                            field: "noise_var, box_size, vel_norm, max_force",
+                            expected: "values whose trajectories fit f32 (|x| < 3.4e38)".into(),
+                            found: format!("{x} at sample {i}, frame {t}, ball {b}"),
+                        });
+                    }
+                    out[(t * n + b) * 4..(t * n + b + 1) * 4].copy_from_slice(&v);
+                }
+            }
+            out_edges.copy_from_slice(&tr.edges);
+            Ok(())
         })
         .collect();
     // The first failure in sample order, whatever the threads did first.
-    let trajectories: Vec<SpringsTrajectory> = trajectories.into_iter().collect::<Result<_>>()?;
-    let n = cfg.balls;
-    let frames = cfg.frames(length);
-    let dims = Dims {
-        samples,
-        frames,
-        nodes: n,
-        state_dims: 4,
-        action_dims: 0,
-    };
-    let mut state = Vec::with_capacity(dims.state_len());
-    let mut edges = Vec::with_capacity(dims.edges_len());
-    let mut meta = Vec::with_capacity(samples);
-    for (i, tr) in trajectories.iter().enumerate() {
-        for t in 0..frames {
-            for b in 0..n {
-                let k = (t * n + b) * 2;
-                let v = [
-                    tr.loc[k] as f32,
-                    tr.loc[k + 1] as f32,
-                    tr.vel[k] as f32,
-                    tr.vel[k + 1] as f32,
-                ];
-                if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-                    return Err(DataError::InvalidArgument {
-                        field: "noise_var, box_size, vel_norm, max_force",
-                        expected: "values whose trajectories fit f32 (|x| < 3.4e38)".into(),
-                        found: format!("{x} at sample {i}, frame {t}, ball {b}"),
-                    });
-                }
-                state.extend_from_slice(&v);
-            }
-        }
-        edges.extend_from_slice(&tr.edges);
-        meta.push(SampleMeta {
+    results.into_iter().collect::<Result<()>>()?;
+    let meta = (0..samples)
+        .map(|i| SampleMeta {
             configuration: format!("springs{n}"),
             motion: "free".into(),
             seed: Some(seed),
@@ -449,8 +455,8 @@ pub fn generate_springs(
                 ("index".to_string(), i.to_string()),
             ]),
             ..SampleMeta::default()
-        });
-    }
+        })
+        .collect();
     Dataset::from_parts(DatasetParts {
         dims,
         quantities: vec![
