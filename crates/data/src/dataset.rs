@@ -1036,10 +1036,14 @@ mod tests {
         big.state = vec![0.0; big.dims.state_len()];
         big.actions = vec![0.0; big.dims.actions_len()];
         let big = Dataset::from_parts(big).unwrap();
-        assert!(matches!(
-            big.select(&vec![0; 1 << 26]),
-            Err(DataError::InvalidArgument { field: "dims", .. })
-        ));
+        // Only where the machine's memory is known (Linux): elsewhere nothing refuses it and
+        // the reservation of ≈ 256 TB would abort the test process.
+        if crate::memory::total_mib().is_some() {
+            assert!(matches!(
+                big.select(&vec![0; 1 << 26]),
+                Err(DataError::InvalidArgument { field: "dims", .. })
+            ));
+        }
         assert!(matches!(
             big.select(&vec![7; 1 << 26]),
             Err(DataError::IndexOutOfRange { index: 7, .. })
