@@ -33,40 +33,46 @@ pub struct SuiteData {
 pub const TEST_SETS: [&str; 5] = ["testset0", "testset1", "testset2", "testset3", "testset4"];
 
 /// Indices of `n` of the items (all of them if `n` is `None` or at least the item count),
-/// stratified by `keys`: the groups of equal keys share the `n` picks as evenly as their sizes
-/// allow (the groups in order of first appearance take the remainder), and each group's picks
-/// are spread evenly over its members in index order. Returned in ascending order.
+/// stratified two ways. Each item is a `(condition, block)` pair — in the suite the motion
+/// family × material and the gripper configuration. The conditions share the `n` picks as
+/// evenly as their sizes allow (those that appear first take the remainder); the picks are
+/// made round by round, one per condition, each taking the condition's member whose block has
+/// been picked least so far, then the one nearest an evenly spaced position in the
+/// condition (staggered between conditions), then the first. So both conditions and blocks
+/// are as balanced as the set allows. Returned in ascending order; deterministic.
 ///
-/// The suite's sets interleave their conditions (a Trainset sample's motion family and
-/// material cycle with the index, Testset 0 alternates held-out combinations and the unseen
-/// family), so a plain stride through a set aligned with that cycle and dropped whole
-/// conditions: 40 of Testset 0's 180 samples never held the combination it exists to test.
+/// The suite's sets interleave their conditions with the index and hold each configuration in
+/// a block of indices, so a plain stride lined up with one or the other: 40 of Testset 0's 180
+/// samples never held the combination it exists to test, and spreading each condition alone
+/// from its first member left tiny's Testset 3 with 4 of its 19 configurations.
 ///
 /// ```
 /// use smg_experiments::data::stratified;
-/// // Two conditions alternating: a stride of 2 would keep only "a".
-/// let keys = ["a", "b", "a", "b", "a", "b", "a", "b"];
-/// assert_eq!(stratified(&keys, Some(4)), vec![0, 1, 4, 5]);
-/// assert_eq!(stratified(&keys, None), (0..8).collect::<Vec<_>>());
+/// // Two conditions alternating, two blocks of four: a stride of 2 would keep only "a", a
+/// // stride within each condition only block 0.
+/// let items = [("a", 0), ("b", 0), ("a", 0), ("b", 0), ("a", 1), ("b", 1), ("a", 1), ("b", 1)];
+/// assert_eq!(stratified(&items, Some(4)), vec![0, 3, 4, 5]);
+/// assert_eq!(stratified(&items, Some(2)), vec![0, 5]);
+/// assert_eq!(stratified(&items, None), (0..8).collect::<Vec<_>>());
 /// ```
-pub fn stratified<K: Ord>(keys: &[K], n: Option<usize>) -> Vec<usize> {
-    let total = keys.len();
+pub fn stratified<K: Ord, C: Ord>(items: &[(K, C)], n: Option<usize>) -> Vec<usize> {
+    let total = items.len();
     let n = match n {
         Some(n) if n < total => n,
         _ => return (0..total).collect(),
     };
-    // Groups in order of first appearance, each with its members in index order.
+    // Conditions in order of first appearance, each with its members in index order.
     let mut group_of: BTreeMap<&K, usize> = BTreeMap::new();
     let mut members: Vec<Vec<usize>> = Vec::new();
-    for (i, k) in keys.iter().enumerate() {
+    for (i, (k, _)) in items.iter().enumerate() {
         let g = *group_of.entry(k).or_insert_with(|| {
             members.push(Vec::new());
             members.len() - 1
         });
         members[g].push(i);
     }
-    // Water-filling: one pick per group with members left, round after round. Ends because
-    // `n < total` picks are available.
+    // Water-filling: one pick per condition with members left, round after round. Ends
+    // because `n < total` picks are available.
     let mut counts = vec![0usize; members.len()];
     let mut left = n;
     while left > 0 {
@@ -77,19 +83,52 @@ pub fn stratified<K: Ord>(keys: &[K], n: Option<usize>) -> Vec<usize> {
             }
         }
     }
-    let mut out: Vec<usize> = members
-        .iter()
-        .zip(&counts)
-        .flat_map(|(m, &c)| (0..c).map(move |i| m[i * m.len() / c]))
-        .collect();
+    let groups = members.len();
+    let mut used: BTreeMap<&C, usize> = BTreeMap::new();
+    let mut taken: Vec<Vec<bool>> = members.iter().map(|m| vec![false; m.len()]).collect();
+    let mut out = Vec::with_capacity(n);
+    let rounds = counts.iter().copied().max().unwrap_or(0);
+    for j in 0..rounds {
+        for (r, (m, &c)) in members.iter().zip(&counts).enumerate() {
+            if j >= c {
+                continue;
+            }
+            // The evenly spaced target (j + r/G)·len/c, in units of 1/(G·c): integers only.
+            let target = ((j * groups + r) * m.len()) as u128;
+            let best = m
+                .iter()
+                .enumerate()
+                .filter(|(p, _)| !taken[r][*p])
+                .min_by_key(|&(p, &i)| {
+                    let at = (p * groups * c) as u128;
+                    let block = used.get(&items[i].1).copied().unwrap_or(0);
+                    (block, at.abs_diff(target), p)
+                })
+                .map(|(p, &i)| (p, i));
+            if let Some((p, i)) = best {
+                taken[r][p] = true;
+                *used.entry(&items[i].1).or_insert(0) += 1;
+                out.push(i);
+            }
+        }
+    }
     out.sort_unstable();
     out
 }
 
-/// The stratification key of a sample: its motion family and material (the conditions the
-/// test sets are built from), as in its metadata.
-fn condition(meta: &SampleMeta) -> (&str, &str) {
-    (meta.motion.as_str(), meta.material.as_str())
+/// Positions (into `kept`) of the validation split: ⌊`kept.len()` / `valid_every`⌋ of the kept
+/// samples, stratified as [`stratified`]. `valid_every` must be at least 1.
+pub fn validation_positions<K: Ord, C: Ord>(kept: &[(K, C)], valid_every: usize) -> Vec<usize> {
+    stratified(kept, Some(kept.len() / valid_every.max(1)))
+}
+
+/// The stratification of a sample: its condition (motion family, material — what the test
+/// sets are built from) and its block (the gripper configuration), as in its metadata.
+fn strata(meta: &SampleMeta) -> ((&str, &str), &str) {
+    (
+        (meta.motion.as_str(), meta.material.as_str()),
+        meta.configuration.as_str(),
+    )
 }
 
 #[derive(Serialize)]
@@ -198,15 +237,12 @@ impl SuiteData {
         if profile.valid_every == 0 {
             return Err(ExpError::config("data.valid_every", "at least 1", 0));
         }
-        let train_keys: Vec<_> = trainset.meta().iter().map(condition).collect();
-        let kept = stratified(&train_keys, profile.train_samples);
-        // Validation: ⌊kept / valid_every⌋ samples, stratified in the same way (every
-        // `valid_every`-th kept sample aligned with the conditions' cycle as well: with 9
-        // conditions and valid_every = 6 it held 3 of them).
-        let kept_keys: Vec<_> = kept.iter().map(|&i| train_keys[i]).collect();
+        let train_items: Vec<_> = trainset.meta().iter().map(strata).collect();
+        let kept = stratified(&train_items, profile.train_samples);
+        let kept_items: Vec<_> = kept.iter().map(|&i| train_items[i]).collect();
         let is_valid = {
             let mut v = vec![false; kept.len()];
-            for p in stratified(&kept_keys, Some(kept.len() / profile.valid_every)) {
+            for p in validation_positions(&kept_items, profile.valid_every) {
                 v[p] = true;
             }
             v
@@ -236,8 +272,8 @@ impl SuiteData {
         let train = train.to_normalised()?;
         let mut out = BTreeMap::new();
         for (name, ds) in tests {
-            let keys: Vec<_> = ds.meta().iter().map(condition).collect();
-            let idx = stratified(&keys, profile.test_samples);
+            let items: Vec<_> = ds.meta().iter().map(strata).collect();
+            let idx = stratified(&items, profile.test_samples);
             out.insert(name, norm(ds.select(&idx)?)?);
         }
         Ok(Self {
@@ -275,52 +311,65 @@ mod tests {
 
     #[test]
     fn stratified_is_even_and_complete() {
-        // One group: an even spread.
-        assert_eq!(stratified(&[0; 10], Some(5)), vec![0, 2, 4, 6, 8]);
-        assert_eq!(stratified(&[0; 3], Some(5)), vec![0, 1, 2]);
-        assert_eq!(stratified(&[0; 4], None), vec![0, 1, 2, 3]);
-        assert_eq!(stratified(&[0; 4], Some(0)), Vec::<usize>::new());
-        // A small group gives its unused share to the others.
-        let keys = [1, 2, 2, 2, 2, 2, 2, 2];
-        assert_eq!(stratified(&keys, Some(4)), vec![0, 1, 3, 5]);
-        // The remainder goes to the groups that appear first.
-        assert_eq!(stratified(&[7, 3, 5, 7, 3, 5], Some(2)), vec![0, 1]);
+        let one = |n: usize| vec![((), ()); n];
+        // One condition and one block: an even spread.
+        assert_eq!(stratified(&one(10), Some(5)), vec![0, 2, 4, 6, 8]);
+        assert_eq!(stratified(&one(3), Some(5)), vec![0, 1, 2]);
+        assert_eq!(stratified(&one(4), None), vec![0, 1, 2, 3]);
+        assert_eq!(stratified(&one(4), Some(0)), Vec::<usize>::new());
+        // A small condition gives its unused share to the others.
+        let items: Vec<_> = [1, 2, 2, 2, 2, 2, 2, 2].iter().map(|&k| (k, ())).collect();
+        assert_eq!(stratified(&items, Some(4)), vec![0, 2, 4, 7]);
+        // The remainder goes to the conditions that appear first.
+        let items: Vec<_> = [7, 3, 5, 7, 3, 5].iter().map(|&k| (k, ())).collect();
+        assert_eq!(stratified(&items, Some(2)), vec![0, 4]); // conditions 7 and 3
+        // Within a condition the least used block wins over the evenly spaced position.
+        let items = [(0, 'x'), (0, 'x'), (0, 'y'), (1, 'x'), (1, 'x'), (1, 'z')];
+        assert_eq!(stratified(&items, Some(2)), vec![0, 5]);
+        assert_eq!(stratified(&items, Some(4)), vec![0, 2, 4, 5]);
     }
 
-    /// Every (motion family, material) condition of each suite set survives the subsampling
-    /// of the `quick` and `tiny` profiles, in the test sets, the training subset and its
-    /// validation split. (A stride through the sets dropped Testset 0's sincoscube × M2 at 40
-    /// and 24 samples, left Testset 2 with one material at 40 and tiny's validation split
-    /// with 3 of the 9 training conditions.)
+    /// Every (motion family, material) condition of each suite set, and as many of its
+    /// configurations as there are picks, survive the subsampling of the `quick` and `tiny`
+    /// profiles — in the test sets, the training subset and its validation split (computed by
+    /// the function `from_sets` uses). A stride through the sets dropped Testset 0's
+    /// sincoscube × M2 at 40 and 24 samples and left Testset 2 with one material at 40;
+    /// spreading each condition alone from its first member kept 4 of tiny's 19 Testset 3
+    /// configurations and put 9 of quick's 12 validation samples in one configuration.
     #[test]
-    fn subsampling_keeps_every_condition_of_the_suite() {
+    fn subsampling_keeps_every_condition_and_configuration_of_the_suite() {
         use smg_softhand::suite::plan;
         use std::collections::BTreeSet;
-        let conditions = |set: SetName| -> Vec<(&'static str, usize)> {
+        type Item = ((&'static str, usize), u16);
+        let items = |set: SetName| -> Vec<Item> {
             plan(set)
                 .iter()
-                .map(|p| (p.family.name(), p.material))
+                .map(|p| ((p.family.name(), p.material), p.configuration.mask()))
                 .collect()
         };
-        let distinct = |keys: &[(&'static str, usize)], idx: &[usize]| -> BTreeSet<_> {
-            idx.iter().map(|&i| keys[i]).collect()
-        };
+        let conditions = |xs: &[Item]| xs.iter().map(|x| x.0).collect::<BTreeSet<_>>();
+        let blocks = |xs: &[Item]| xs.iter().map(|x| x.1).collect::<BTreeSet<_>>();
         for set in ALL_SETS {
-            let keys = conditions(set);
-            let all = distinct(&keys, &(0..keys.len()).collect::<Vec<_>>());
+            let all = items(set);
+            let (all_c, all_b) = (conditions(&all), blocks(&all));
             let sizes: &[usize] = if set == SetName::Trainset {
                 &[120, 60]
             } else {
                 &[40, 24]
             };
             for &n in sizes {
-                let kept = stratified(&keys, Some(n));
-                assert_eq!(kept.len(), n.min(keys.len()));
-                assert_eq!(distinct(&keys, &kept), all, "{set:?} at {n} samples");
+                let kept: Vec<Item> = stratified(&all, Some(n)).iter().map(|&i| all[i]).collect();
+                assert_eq!(kept.len(), n.min(all.len()));
+                assert_eq!(conditions(&kept), all_c, "{set:?} at {n}: conditions");
+                assert_eq!(
+                    blocks(&kept).len(),
+                    all_b.len().min(n),
+                    "{set:?} at {n}: configurations"
+                );
                 // No condition holds more than one pick above another's (all are large).
                 let mut per = BTreeMap::new();
-                for &i in &kept {
-                    *per.entry(keys[i]).or_insert(0usize) += 1;
+                for x in &kept {
+                    *per.entry(x.0).or_insert(0usize) += 1;
                 }
                 let (lo, hi) = (per.values().min(), per.values().max());
                 assert!(
@@ -329,20 +378,30 @@ mod tests {
                 );
                 if set == SetName::Trainset {
                     for valid_every in [6, 10] {
-                        let kept_keys: Vec<_> = kept.iter().map(|&i| keys[i]).collect();
+                        let v: Vec<Item> = validation_positions(&kept, valid_every)
+                            .iter()
+                            .map(|&p| kept[p])
+                            .collect();
                         let count = kept.len() / valid_every;
-                        let v = stratified(&kept_keys, Some(count));
-                        let v: Vec<usize> = v.iter().map(|&p| kept[p]).collect();
-                        let got = distinct(&keys, &v);
+                        assert_eq!(v.len(), count);
+                        let what = format!("validation of {n}/{valid_every}");
                         // Every condition, or as many as there are validation samples.
-                        if count >= all.len() {
-                            assert_eq!(got, all, "validation of {n}/{valid_every}");
-                        } else {
-                            assert_eq!(got.len(), count, "validation of {n}/{valid_every}");
-                        }
+                        assert_eq!(conditions(&v).len(), all_c.len().min(count), "{what}");
+                        assert_eq!(blocks(&v).len(), all_b.len().min(count), "{what}");
                     }
                 }
             }
         }
+        // The paper profile keeps every sample; its 30 validation samples cover every
+        // condition and all 30 training configurations.
+        let all = items(SetName::Trainset);
+        let v: Vec<Item> = validation_positions(&all, 10)
+            .iter()
+            .map(|&p| all[p])
+            .collect();
+        assert_eq!(
+            (conditions(&v).len(), blocks(&v).len(), v.len()),
+            (9, 30, 30)
+        );
     }
 }

@@ -41,15 +41,17 @@ pub struct DataProfile {
     /// Seed of the simulated suite.
     #[serde(default)]
     pub suite_seed: u64,
-    /// Use this many Trainset samples (stratified by condition, see
+    /// Use this many Trainset samples (stratified by condition and configuration, see
     /// [`crate::data::stratified`]; `None` = all 300).
     #[serde(default)]
     pub train_samples: Option<usize>,
-    /// Use at most this many samples of each test set (stratified by condition; `None` = all).
+    /// Use at most this many samples of each test set (stratified as the Trainset's;
+    /// `None` = all).
     #[serde(default)]
     pub test_samples: Option<usize>,
-    /// ⌊kept / `valid_every`⌋ of the kept Trainset samples, stratified by condition, go to the
-    /// validation split (early stopping / model selection), the rest is trained on (≥ 1).
+    /// ⌊kept / `valid_every`⌋ of the kept Trainset samples, stratified by condition and
+    /// configuration ([`crate::data::validation_positions`]), go to the validation split
+    /// (early stopping / model selection), the rest is trained on (≥ 1).
     pub valid_every: usize,
 }
 
