@@ -317,6 +317,9 @@ impl Dataset {
     }
 }
 
+/// Per-process count of [`write_atomic`]'s temporary files (part of their names).
+static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// Writes a file atomically: `write` fills a temporary file next to `path`, which is then
 /// flushed to disk and renamed onto `path`, and the directory is synced (best effort). On
 /// failure the temporary file is removed and `path` is untouched.
@@ -333,10 +336,6 @@ pub fn write_atomic(
         })?
         .to_string_lossy()
         .into_owned();
-    // Unique per process and call, so concurrent writers never share a temporary file.
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()));
     let io_err = |action: &'static str, p: &Path| {
         let p = p.to_path_buf();
         move |cause| DataError::Io {
@@ -345,13 +344,26 @@ pub fn write_atomic(
             cause,
         }
     };
-    // A new file only (never through a link or into an existing file at that name); the
-    // temporary file is removed on failure only if this call created it.
-    let file = fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&tmp)
-        .map_err(io_err("creating", &tmp))?;
+    // Unique per process and call, so concurrent writers never share a temporary file, and a
+    // new file only (never through a link or into an existing file at that name): a name
+    // left by a killed process with the same pid is skipped. The temporary file is removed
+    // on failure only if this call created it.
+    let mut attempt = 0;
+    let (tmp, file) = loop {
+        let n = TEMP_COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()));
+        match fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+        {
+            Ok(f) => break (tmp, f),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && attempt < 64 => {
+                attempt += 1;
+            }
+            Err(e) => return Err(io_err("creating", &tmp)(e)),
+        }
+    };
     let result = (|| {
         let mut w = std::io::BufWriter::new(file);
         write(&mut w).map_err(io_err("writing", &tmp))?;
@@ -384,6 +396,23 @@ pub fn write_atomic(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Temporary names left by a killed process with this pid (the counter restarts in every
+    /// process) are skipped, not an error: create_new refuses them, the write takes the next.
+    #[test]
+    fn stale_temporary_names_are_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.bin");
+        let n = TEMP_COUNTER.load(std::sync::atomic::Ordering::Relaxed);
+        for k in n..n + 40 {
+            let stale = dir
+                .path()
+                .join(format!(".out.bin.tmp-{}-{k}", std::process::id()));
+            fs::write(stale, b"cut off").unwrap();
+        }
+        write_atomic(&path, |w| std::io::Write::write_all(w, b"new")).unwrap();
+        assert_eq!(fs::read(&path).unwrap(), b"new");
+    }
     use crate::dataset::Quantity;
     use std::collections::BTreeMap;
 

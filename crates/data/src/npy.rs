@@ -561,6 +561,9 @@ fn write_float(path: &Path, shape: [u64; 4], float: NpyFloat, values: &[f64]) ->
     })
 }
 
+/// Per-process count of [`export_npy`] calls (part of their staged file names).
+static STAGED_EXPORTS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// Exports a data set (in its current units) as one split in the NRI/SMG layout and returns
 /// the paths written (`vel` is not written for [`VelExport::None`], `edges` only if known).
 /// Metadata and normalisation statistics are not part of the `.npy` layout and are dropped.
@@ -653,13 +656,16 @@ pub fn export_npy(
     })?;
     // Every file goes to a staged name first and all are renamed once all are written: a
     // failed write (disk full, permissions) leaves the split as it was, never a new loc_
-    // beside an old vel_/edges_ (the mix the stale-file check above exists to prevent).
+    // beside an old vel_/edges_ (the mix the stale-file check above exists to prevent). Only
+    // a rename failing between the renames can still leave part of the new split. Staged
+    // names are unique per process and call.
+    let call = STAGED_EXPORTS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let staged = |p: &Path| {
         let name = p
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        p.with_file_name(format!(".{name}.staged-{}", std::process::id()))
+        p.with_file_name(format!(".{name}.staged-{}-{call}", std::process::id()))
     };
     let mut written = Vec::new();
     let mut staging: Vec<(PathBuf, PathBuf)> = Vec::new();
@@ -817,13 +823,24 @@ mod tests {
         let loc = dir.path().join("loc_train.npy");
         let before = fs::read(&loc).unwrap();
         let other = ds.select(&[1, 0]).unwrap();
-        let blocker = dir
-            .path()
-            .join(format!(".edges_train.npy.staged-{}", std::process::id()));
-        fs::create_dir(&blocker).unwrap();
+        // Block the staged names of the next few calls (other tests export concurrently).
+        let next = STAGED_EXPORTS.load(std::sync::atomic::Ordering::Relaxed);
+        let blockers: Vec<PathBuf> = (next..next + 16)
+            .map(|c| {
+                dir.path().join(format!(
+                    ".edges_train.npy.staged-{}-{c}",
+                    std::process::id()
+                ))
+            })
+            .collect();
+        for b in &blockers {
+            fs::create_dir(b).unwrap();
+        }
         assert!(export_npy(&other, dir.path(), "train", "", &NpyExport::default()).is_err());
         assert_eq!(fs::read(&loc).unwrap(), before);
-        fs::remove_dir(&blocker).unwrap();
+        for b in &blockers {
+            fs::remove_dir(b).unwrap();
+        }
         let left: Vec<String> = fs::read_dir(dir.path())
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
