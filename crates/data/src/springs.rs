@@ -231,8 +231,8 @@ fn forces(cfg: &SpringsConfig, loc: &[f64], edges: &[u8], out: &mut [f64]) {
 }
 
 /// Reflects every coordinate beyond a wall once, as NRI's `_clamp`. A coordinate still outside
-/// afterwards was more than three half-widths out (NRI asserts `|x| < 3·box_size` there):
-/// `Err(x)` with its value before the reflection.
+/// afterwards was more than two half-widths beyond a wall, `|x| > 3·box_size` (NRI asserts
+/// `|x| < 3·box_size` there), or not a number: `Err(x)` with its value before the reflection.
 fn reflect(cfg: &SpringsConfig, loc: &mut [f64], vel: &mut [f64]) -> std::result::Result<(), f64> {
     let b = cfg.box_size;
     for (x, v) in loc.iter_mut().zip(vel.iter_mut()) {
@@ -256,10 +256,11 @@ fn reflect(cfg: &SpringsConfig, loc: &mut [f64], vel: &mut [f64]) -> std::result
 /// The error of a ball that left the box by more than a reflection brings back.
 fn out_of_box(cfg: &SpringsConfig, x: f64, step: usize) -> DataError {
     DataError::InvalidArgument {
-        field: "loc_std, vel_norm, dt, box_size",
+        field: "loc_std, vel_norm, dt, interaction_strength, max_force, box_size",
         expected: format!(
-            "balls within three half-widths of the box (|x| < {}) whenever a wall reflects \
-             them, as NRI's generator asserts: a smaller loc_std, vel_norm or dt, or a larger \
+            "balls within |x| ≤ {} (two half-widths beyond a wall) whenever a wall reflects \
+             them, as NRI's generator asserts: a smaller loc_std or vel_norm (the start), dt, \
+             interaction_strength or max_force (the speed the springs build up), or a larger \
              box_size",
             3.0 * cfg.box_size
         ),
