@@ -42,8 +42,9 @@ pub struct Segment {
 pub const MAX_ELEMENTS: usize = 1000;
 
 /// The most work one factorisation of a finger's banded step matrix may take, in
-/// `dofs × half-bandwidth²` (≈ flops): 10⁹, a few seconds per frame at worst. The thesis finger
-/// takes ≈ 2·10³; 1000 elements with cable guides every 60 nodes ≈ 10⁸.
+/// `dofs × half-bandwidth²` (≈ flops): 10⁹, about a second per factorisation (one per internal
+/// step, more in a static solve's Newton loop). The thesis finger takes ≈ 2·10³; 1000 elements
+/// whose hinges have at most 60 elements ≈ 10⁸.
 pub const MAX_BAND_WORK: f64 = 1e9;
 
 /// Finger geometry: segments from the clamped base to the tip, sampled points, cable offset.
@@ -184,6 +185,32 @@ impl FingerGeometry {
                 "geometry.segments[*].elements",
                 &format!("at most {MAX_ELEMENTS} elements per finger in all"),
                 total.map_or("more than 2^64".to_string(), |n| n.to_string()),
+            ));
+        }
+        // A hinge is guided only at its ends, so a long one couples all its nodes through
+        // the cable: the step matrix's band fills in and the element cap alone no longer
+        // bounds a step (one hinge of 900 elements made every factorisation dense, ≈ 2·10^10
+        // flops, at least one per internal step). The half-bandwidth is FingerModel's.
+        let max_gap = self
+            .segments
+            .iter()
+            .filter(|s| s.kind == SegmentKind::Hinge)
+            .map(|s| s.elements)
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let half_bandwidth = 5.max(3 * max_gap + 2);
+        let dofs = 3 * (total.unwrap_or(0) + 1);
+        let work = dofs as f64 * (half_bandwidth as f64).powi(2);
+        if work > MAX_BAND_WORK {
+            return Err(invalid(
+                "geometry.segments[*].elements",
+                &format!(
+                    "a banded step of at most {MAX_BAND_WORK:e} flops per factorisation \
+                     (dofs × half-bandwidth²; a hinge's nodes are guided only at its ends): \
+                     fewer elements per hinge"
+                ),
+                format!("{dofs} dofs × {half_bandwidth}² = {work:.2e}"),
             ));
         }
         if !(self.cable_offset.is_finite() && self.cable_offset > 0.0) {
@@ -329,7 +356,7 @@ pub struct StaticLoad {
     pub gravity: bool,
     /// Dead point loads: (node, [fx, fy, moment]) in mN and mN·mm.
     pub point_loads: Vec<(usize, [f64; 3])>,
-    /// Prescribed cable tension (mN), force mode.
+    /// Prescribed cable tension (mN, finite and ≥ 0), force mode.
     pub tension: f64,
 }
 
@@ -412,22 +439,6 @@ impl FingerModel {
                 })?;
         }
         let half_bandwidth = 5.max(3 * cable.max_gap() + 2);
-        // A long unguided stretch couples all its nodes through the cable: the banded matrix
-        // then fills in, and the element cap alone no longer bounds a step (one hinge of 1000
-        // elements made every factorisation dense, ≈ 10^10 flops, hundreds per frame).
-        let dofs = 3 * (elements.len() + 1);
-        let work = dofs as f64 * (half_bandwidth as f64).powi(2);
-        if work > MAX_BAND_WORK {
-            return Err(invalid(
-                "geometry.segments[*].elements",
-                &format!(
-                    "a banded solve of at most {MAX_BAND_WORK:e} flops per factorisation \
-                     (dofs × half-bandwidth²): fewer elements per segment, or segments short \
-                     enough that the cable guides at their ends are close"
-                ),
-                format!("{dofs} dofs × {half_bandwidth}² = {work:.2e}"),
-            ));
-        }
         Ok(Self {
             params,
             rest_arc,
@@ -535,6 +546,13 @@ impl FingerModel {
         load: &StaticLoad,
         load_steps: usize,
     ) -> Result<()> {
+        if !(load.tension.is_finite() && load.tension >= 0.0) {
+            return Err(invalid(
+                "load.tension",
+                "a finite tension ≥ 0 mN (a cable cannot push)",
+                load.tension,
+            ));
+        }
         let nf = self.num_free();
         let n = self.num_nodes();
         let mut f = vec![0.0; 3 * n];

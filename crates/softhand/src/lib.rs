@@ -41,8 +41,8 @@ pub mod suite;
 
 pub use error::{Result, SoftHandError};
 pub use finger::{
-    Actuation, FingerGeometry, FingerModel, FingerParams, FingerState, MAX_ELEMENTS, StaticLoad,
-    Stepper,
+    Actuation, FingerGeometry, FingerModel, FingerParams, FingerState, MAX_BAND_WORK, MAX_ELEMENTS,
+    StaticLoad, Stepper,
 };
 pub use gripper::{
     BendDirection, HandSpec, HandTrajectory, MAX_PLACEMENT_MM, MAX_SUBSTEPS, Placement,

@@ -284,20 +284,30 @@ mod tests {
         };
         for fam in ALL_FAMILIES {
             let mut peak = 0.0f64;
+            let mut at_bound = 0usize;
             for t in 0..20000 {
                 for noise in [-1.0, 1.0] {
                     let w = fam.waveform(t as f64 * 0.01, &p, noise);
                     assert!(w.abs() < 1.0 + 1e-12, "{}: {w}", fam.name());
-                    // |w| = 1 exactly only if the raw value met or exceeded the bound.
-                    assert!(
-                        w.abs() < 1.0 - 1e-12 || fam == MotionFamily::SinCosCube,
-                        "{} reaches its bound at t = {}: clipped?",
-                        fam.name(),
-                        t as f64 * 0.01
-                    );
+                    // |w| = 1 only where the raw value met or exceeded the bound.
+                    if w.abs() >= 1.0 - 1e-12 {
+                        at_bound += 1;
+                    }
                     peak = peak.max(w.abs());
                 }
             }
+            // sincoscube attains its bound (2√2) exactly, at isolated instants; every other
+            // family stays strictly inside. A bound too small clips whole stretches.
+            let allowed = if fam == MotionFamily::SinCosCube {
+                40
+            } else {
+                0
+            };
+            assert!(
+                at_bound <= allowed,
+                "{} clipped at {at_bound} of 40000 samples",
+                fam.name()
+            );
             assert!(peak > 0.8, "{} uses only {peak} of its range", fam.name());
         }
     }

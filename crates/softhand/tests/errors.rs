@@ -120,6 +120,21 @@ fn invalid_commands_and_hands_are_rejected() {
             .is_ok()
     );
     assert!(finger.simulate_with(&[-1.0; 5], timing, false).is_ok());
+    let model = FingerModel::new(&FingerGeometry::thesis(), FingerParams::default()).unwrap();
+    let mut state = model.rest_state();
+    let pushing = StaticLoad {
+        gravity: true,
+        point_loads: vec![],
+        tension: -50.0,
+    };
+    let e = model
+        .solve_static(&mut state, &pushing, 4)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("load.tension") && e.contains("cannot push"),
+        "{e}"
+    );
     let mut g = FingerGeometry::thesis();
     g.segments[0].elements = smg_softhand::MAX_ELEMENTS;
     let e = PreparedFinger::new(&g, FingerParams::default())
@@ -341,6 +356,15 @@ fn a_suite_configuration_names_the_refused_field() {
     cfg.geometry.sampled_arc[0] = 64.0;
     let e = cfg.validate().unwrap_err().to_string();
     assert!(e.contains("`suite.geometry.sampled_arc[0]`"), "{e}");
+    // The band work of a long hinge is a geometry check: refused before any simulation,
+    // named from the suite's root.
+    let mut cfg = SuiteConfig::default();
+    cfg.geometry.segments[0].elements = 900;
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("`suite.geometry.segments[*].elements`") && e.contains("half-bandwidth"),
+        "{e}"
+    );
     // A cable travel beyond the cable's length fails in the first sample's simulation: no
     // file is written either (suite.json was, before the sets were generated).
     let mut cfg = SuiteConfig::default();
