@@ -9,7 +9,7 @@
 
 use std::f64::consts::{FRAC_PI_2, PI, SQRT_2, TAU};
 
-use rand::{Rng, RngExt};
+use rand::{Rng, RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, invalid};
@@ -202,9 +202,11 @@ impl MotionSpec {
         }
     }
 
-    /// The cable command δ(t) for frames 0..frames of one finger; draws the parameters (and the
-    /// per-frame noise of `tri+random`) from `rng`. The spec must be valid
-    /// ([`MotionSpec::validate`]): a time scale of 0 or NaN gives NaN commands (which the
+    /// The cable command δ(t) for frames 0..frames of one finger; draws the parameters from
+    /// `rng` (and for `tri+random` one seed of its own stream of per-frame noise, so `rng`
+    /// advances by the same amount whatever the frame count: the next finger's parameters do
+    /// not depend on it, and a longer command begins with the shorter one). The spec must be
+    /// valid ([`MotionSpec::validate`]): a time scale of 0 or NaN gives NaN commands (which the
     /// simulator then refuses).
     pub fn command<R: Rng + ?Sized>(
         &self,
@@ -213,12 +215,13 @@ impl MotionSpec {
         rng: &mut R,
     ) -> (WaveParams, Vec<f64>) {
         let p = self.draw(rng);
+        let mut noise_rng = (family == MotionFamily::TriRandom)
+            .then(|| rand_chacha::ChaCha8Rng::seed_from_u64(rng.random::<u64>()));
         let out = (0..frames)
             .map(|t| {
-                let noise = if family == MotionFamily::TriRandom {
-                    rng.random_range(-1.0..1.0)
-                } else {
-                    0.0
+                let noise = match noise_rng.as_mut() {
+                    Some(n) => n.random_range(-1.0..1.0),
+                    None => 0.0,
                 };
                 let w = family.waveform(t as f64, &p, noise);
                 let x = if self.ramp_frames > 0.0 {
@@ -275,6 +278,24 @@ mod tests {
     /// its output could not fail) and is nearly reached: the normalisation neither clips nor
     /// wastes range. Checked before the clamp, by scaling the clamped value back where it is
     /// strictly inside (a raw value beyond the bound would clamp to exactly ±1).
+    /// tri+random's per-frame noise has a stream of its own: a longer command begins with
+    /// the shorter one, and the parameters drawn next (the next finger's) do not depend on
+    /// the frame count (they did when the noise came from the same stream).
+    #[test]
+    fn frame_count_changes_neither_the_start_nor_the_next_draw() {
+        use rand_chacha::ChaCha8Rng;
+        let spec = MotionSpec::default();
+        for fam in ALL_FAMILIES {
+            let mut a = ChaCha8Rng::seed_from_u64(9);
+            let mut b = ChaCha8Rng::seed_from_u64(9);
+            let (pa, short) = spec.command(fam, 100, &mut a);
+            let (pb, long) = spec.command(fam, 200, &mut b);
+            assert_eq!(pa, pb);
+            assert_eq!(short[..], long[..100], "{}", fam.name());
+            assert_eq!(spec.draw(&mut a), spec.draw(&mut b), "{}", fam.name());
+        }
+    }
+
     #[test]
     fn waveforms_stay_in_unit_range() {
         let p = WaveParams {
