@@ -676,6 +676,30 @@ pub fn report(path: &Path, ds: &Dataset, per_sample: bool) -> String {
     let _ = writeln!(o, "meta         configurations {{{}}}", list(&configs));
     let _ = writeln!(o, "             motions {{{}}}", list(&motions));
     let _ = writeln!(o, "             materials {{{}}}", list(&materials));
+    // The simulator's time base and solver health, where the samples record them.
+    let mut periods: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut fallbacks: Option<u64> = None;
+    for m in ds.meta() {
+        if let Some(p) = m.extra.get("frame_period_s") {
+            *periods.entry(p.as_str()).or_default() += 1;
+        }
+        if let Some(n) = m
+            .extra
+            .get("solver_fallbacks")
+            .and_then(|v| v.parse::<u64>().ok())
+        {
+            fallbacks = Some(fallbacks.unwrap_or(0).saturating_add(n));
+        }
+    }
+    if !periods.is_empty() {
+        let _ = writeln!(o, "             frame period [s] {{{}}}", list(&periods));
+    }
+    if let Some(n) = fallbacks {
+        let _ = writeln!(
+            o,
+            "             solver fallbacks {n} (steps that dropped the geometric stiffness)"
+        );
+    }
     if per_sample {
         let _ = writeln!(
             o,

@@ -229,6 +229,10 @@ fn an_output_that_would_replace_an_input_is_refused() {
     let same_hand = d.join(".").join("h.json");
     let data = d.join("t.smg");
     ok(&["simulate", "--config", s(&hand), "--out", s(&data)]);
+    // inspect shows the simulator's time base and solver health from the metadata
+    let report = ok(&["data", "inspect", s(&data)]);
+    assert!(report.contains("frame period [s] {0.02: 2}"), "{report}");
+    assert!(report.contains("solver fallbacks 0"), "{report}");
     ok(&["data", "export-npy", s(&data), "--dir", s(d)]);
     let svg = d.join("t.svg");
     std::fs::copy(&data, &svg).unwrap();
